@@ -1,0 +1,47 @@
+"""Every experiment script runs with --quick, writes its CSV and figure, and shows its point."""
+
+import csv
+import importlib.util
+import pathlib
+
+import numpy as np
+
+EXPERIMENTS = pathlib.Path(__file__).parent.parent / "experiments"
+
+
+def run_experiment(name, out):
+    spec = importlib.util.spec_from_file_location(name, EXPERIMENTS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.main(["--quick", "--out", str(out)])
+
+
+def read_rows(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def test_mc_1d(tmp_path):
+    run_experiment("mc_1d", tmp_path)
+    assert (tmp_path / "mc_1d.png").stat().st_size > 10_000
+    rows = read_rows(tmp_path / "mc_1d.csv")
+    assert set(rows[0]) == {"method", "N", "mean", "variance", "stderr"}
+    by = {}
+    for r in rows:
+        by.setdefault(r["method"], []).append((int(r["N"]), float(r["variance"])))
+    assert set(by) == {"uniform", "stratified", "importance"}
+    slope = {}
+    for method, pts in by.items():
+        n, v = np.array(pts).T
+        slope[method] = np.polyfit(np.log(n), np.log(v), 1)[0]
+    # Uniform and importance sampling: variance ∝ 1/N. With 128 trials each
+    # point's variance has ≈ 12 % relative error; the fitted slope over 10
+    # octaves is within ±0.1 of -1 by a wide margin.
+    assert abs(slope["uniform"] + 1) < 0.1
+    assert abs(slope["importance"] + 1) < 0.1
+    assert slope["stratified"] < -1.5
+    # Both variance reductions beat uniform at the largest N: the true ratio is 5x
+    # for importance sampling and > 1000x for stratification.
+    last = {m: dict(pts)[max(dict(pts))] for m, pts in by.items()}
+    assert last["importance"] < last["uniform"] / 2
+    assert last["stratified"] < last["uniform"] / 100
