@@ -1,0 +1,160 @@
+"""The BSDF interface: per-sample kernels in the local shading frame.
+
+Conventions shared by every model:
+
+- Local frame: the shading normal is +z, `cos_theta(w) = w_z`. Both `wi` (towards
+  the light, the direction that is sampled) and `wo` (towards the camera or the
+  previous vertex) point *away* from the surface.
+- `eval(wi, wo)` is the BSDF value `f(wi, wo)` *without* the cosine; a reflection
+  model returns 0 unless both directions lie in the upper hemisphere.
+- `pdf(wi, wo)` is the density of `sample()` producing `wi`, with respect to
+  **solid angle**. Where sampling can fail (a lobe sample below the horizon), the
+  density integrates to `1 - P(failure)` over the sphere, never more.
+- `sample(u, wo) -> (wi, weight, pdf)` with `weight = f(wi, wo) |cos theta_i| / pdf`.
+  `u[0]` picks the lobe or event, `u[1:3]` warps the direction. A failed sample
+  returns `weight = 0` and `pdf = 0` (never an exception, never a NaN).
+- Kernels are written for *one* sample; callers lift them with `jax.vmap`.
+
+Delta models (`is_delta = True`, mirror and smooth glass) have no density with
+respect to solid angle: their `eval` and `pdf` return 0 for every given pair, and
+`sample` returns the delta direction, `weight` = the throughput of the chosen event
+divided by the discrete probability of choosing it, and `pdf` = that probability.
+Estimators must treat them explicitly (no light sampling, no MIS against them).
+"""
+
+import abc
+
+import equinox as eqx
+import jax.numpy as jnp
+
+from mcrender import warp
+from mcrender._typing import RGB, Array, Bool, Float, Scalar, Vec3
+
+__all__ = ["AbstractBSDF"]
+
+
+class AbstractBSDF(eqx.Module):
+    """A bidirectional scattering distribution function in the local frame (normal +z).
+
+    Concrete models are final `equinox.Module`s whose array fields are the
+    (differentiable) parameters; they set the two class variables and implement
+    `eval`, `pdf`, `sample` and `directional_albedo`.
+
+    **Class variables:**
+
+    - `is_delta`: `True` when the BSDF is a Dirac delta in `wi` (mirror, smooth
+      glass): `eval` and `pdf` are 0 and only `sample` is meaningful.
+    - `is_reciprocal`: `True` when `f(wi, wo) = f(wo, wi)` for all pairs (Helmholtz
+      reciprocity), so the same BSDF serves camera and light paths.
+    """
+
+    is_delta: eqx.AbstractClassVar[bool]
+    is_reciprocal: eqx.AbstractClassVar[bool]
+
+    @abc.abstractmethod
+    def eval(self, wi: Vec3, wo: Vec3) -> RGB:
+        """The BSDF value `f(wi, wo)` without the cosine factor.
+
+        **Arguments:**
+
+        - `wi`: unit direction towards the light, local frame.
+        - `wo`: unit direction towards the viewer, local frame.
+
+        **Returns:**
+
+        `f(wi, wo)` as RGB, in 1/sr.
+        """
+
+    @abc.abstractmethod
+    def pdf(self, wi: Vec3, wo: Vec3) -> Scalar:
+        """The solid-angle density with which `sample(., wo)` produces `wi`.
+
+        **Arguments:**
+
+        - `wi`: unit direction towards the light, local frame.
+        - `wo`: unit direction towards the viewer, local frame.
+
+        **Returns:**
+
+        The density in 1/sr (0 where `sample` never goes).
+        """
+
+    @abc.abstractmethod
+    def sample(self, u: Float[Array, "3"], wo: Vec3) -> tuple[Vec3, RGB, Scalar]:
+        """Importance-sample `wi` given `wo`.
+
+        **Arguments:**
+
+        - `u`: three uniforms in [0, 1): `u[0]` picks the lobe or event, `u[1:3]`
+          warps the direction.
+        - `wo`: unit direction towards the viewer, local frame.
+
+        **Returns:**
+
+        `(wi, weight, pdf)` with `weight = f(wi, wo) |cos theta_i| / pdf` (RGB) and
+        `pdf` the solid-angle density of `wi` (for delta models: the discrete
+        probability of the chosen event). Failure: `weight = 0`, `pdf = 0`.
+        """
+
+    @abc.abstractmethod
+    def directional_albedo(self, wo: Vec3) -> RGB:
+        """The directional albedo `rho(wo) = int f(wi, wo) |cos theta_i| dw_i`, or a bound.
+
+        Each model states whether it returns the exact value, an upper bound or a
+        tabulated estimate; estimators use it for Russian roulette and as the
+        albedo auxiliary output. For delta models it is the expected `weight`.
+
+        **Arguments:**
+
+        - `wo`: unit direction towards the viewer, local frame.
+
+        **Returns:**
+
+        RGB, dimensionless.
+        """
+
+
+def _as_rgb(x) -> Float[Array, "*batch 3"]:
+    """A float array of RGB values; a scalar becomes a gray `(x, x, x)`."""
+    x = jnp.asarray(x, dtype=float)
+    return jnp.broadcast_to(x, (3,)) if x.ndim == 0 else x
+
+
+def _as_scalar(x) -> Float[Array, "*batch"]:
+    """A float array (a scalar parameter, or a batch of them)."""
+    return jnp.asarray(x, dtype=float)
+
+
+def _upper(wi: Vec3, wo: Vec3) -> Bool[Array, ""]:
+    """Boolean: both directions strictly above the surface (the support of a BRDF)."""
+    return (wi[2] > 0) & (wo[2] > 0)
+
+
+def _cos_power(c: Scalar, exponent: Scalar) -> Scalar:
+    """`max(0, c)^exponent`, with finite gradients in both arguments (0 for `c <= 0`)."""
+    positive = c > 0
+    return jnp.where(positive, jnp.power(jnp.where(positive, c, 1.0), exponent), 0.0)
+
+
+def _specular_probability(kd: RGB, ks: RGB) -> Scalar:
+    """`p_s = mean(ks) / (mean(kd) + mean(ks))`, the chance of sampling the glossy lobe."""
+    s, d = jnp.mean(ks), jnp.mean(kd)
+    total = s + d
+    return jnp.where(total > 0, s / jnp.where(total > 0, total, 1.0), 0.0)
+
+
+def _sample_mixture(
+    bsdf: AbstractBSDF, u: Float[Array, "3"], wo: Vec3, p_s: Scalar, lobe_wi: Vec3
+) -> tuple[Vec3, RGB, Scalar]:
+    """Sample a glossy-lobe-or-cosine mixture: `lobe_wi` if `u[0] < p_s`, else cosine.
+
+    `lobe_wi` is the glossy lobe's sample warped from `u[1:3]`; the cosine sample is
+    warped from the same `u[1:3]`. The returned pdf is `bsdf.pdf(wi, wo)`, the
+    mixture density (both lobes evaluated for the chosen `wi`), and
+    `weight = f cos / pdf`; a sample with `pdf = 0` (below the horizon) fails.
+    """
+    wi = jnp.where(u[0] < p_s, lobe_wi, warp.square_to_cosine_hemisphere(u[1:3]))
+    pdf = bsdf.pdf(wi, wo)
+    ok = pdf > 0
+    weight = bsdf.eval(wi, wo) * (wi[2] / jnp.where(ok, pdf, 1.0))
+    return wi, jnp.where(ok, weight, 0.0), jnp.where(ok, pdf, 0.0)
