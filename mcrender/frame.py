@@ -12,8 +12,13 @@ from mcrender._typing import Array, Float
 
 
 def dot(a: Float[Array, "... 3"], b: Float[Array, "... 3"]) -> Float[Array, "..."]:
-    """The inner product over the trailing axis."""
-    return jnp.sum(a * b, axis=-1)
+    """The inner product over the trailing axis, `a_x b_x + a_y b_y + a_z b_z`.
+
+    Written out rather than as `sum(a * b, -1)`: a reduction may be vectorized
+    in a different order for different batch shapes, which changes the last bit
+    and would break the bitwise batch invariance of renders.
+    """
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
 
 
 def cross(a: Float[Array, "... 3"], b: Float[Array, "... 3"]) -> Float[Array, "... 3"]:
