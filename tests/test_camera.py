@@ -1,0 +1,193 @@
+"""Tests of mcrender.camera: pinhole and thin-lens ray generation, projection, importance."""
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mcrender.camera import Camera, CameraError
+
+EYE = (1.0, 2.0, 3.0)
+TARGET = (-0.5, 1.0, -2.0)
+FOV = 50.0
+RESOLUTION = (64, 48)
+
+
+def _camera(**kwargs) -> Camera:
+    return Camera.look_at(EYE, TARGET, (0.0, 1.0, 0.0), fov=FOV, resolution=RESOLUTION, **kwargs)
+
+
+_rays = jax.jit(
+    jax.vmap(lambda cam, xy, ul, ut: cam.generate_ray(xy, ul, ut), in_axes=(None, 0, 0, 0))
+)
+_pinhole_rays = jax.jit(jax.vmap(lambda cam, xy: cam.generate_ray(xy), in_axes=(None, 0)))
+
+
+def _angle(a, b) -> float:
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    cos = np.dot(a, b) / (np.linalg.norm(a) * np.linalg.norm(b))
+    return math.degrees(math.acos(np.clip(cos, -1.0, 1.0)))
+
+
+def test_center_ray_follows_the_view_direction():
+    cam = _camera()
+    origin, direction, time = cam.generate_ray(jnp.array([32.0, 24.0]))
+    view = np.subtract(TARGET, EYE) / np.linalg.norm(np.subtract(TARGET, EYE))
+    np.testing.assert_allclose(origin, EYE, atol=1e-6)
+    np.testing.assert_allclose(direction, view, atol=1e-6)
+    assert float(time) == 0.0
+
+
+def test_edge_rays_span_the_field_of_view():
+    """Top/bottom edge rays are `fov` apart; left/right `2 atan(aspect tan(fov/2))`."""
+    cam = _camera()
+    w, h = RESOLUTION
+    xy = jnp.array([[w / 2, 0.0], [w / 2, h], [0.0, h / 2], [w, h / 2], [0.0, 0.0], [w, h]])
+    _, d, _ = _pinhole_rays(cam, xy)
+    aspect = w / h
+    horizontal = 2 * math.degrees(math.atan(aspect * math.tan(math.radians(FOV / 2))))
+    assert _angle(d[0], d[1]) == pytest.approx(FOV, abs=1e-4)
+    assert _angle(d[2], d[3]) == pytest.approx(horizontal, abs=1e-4)
+    # The corner ray's angle to the axis: tan = sqrt(tx^2 + ty^2).
+    t = math.tan(math.radians(FOV / 2))
+    corner = math.degrees(math.atan(t * math.hypot(1.0, aspect)))
+    view = np.subtract(TARGET, EYE)
+    assert _angle(d[4], view) == pytest.approx(corner, abs=1e-4)
+    assert _angle(d[5], view) == pytest.approx(corner, abs=1e-4)
+
+
+def test_image_orientation_is_right_handed_and_upright():
+    """Raster x grows along forward x up (the camera's right), raster y grows downwards."""
+    cam = _camera()
+    view = np.subtract(TARGET, EYE)
+    right = np.cross(view, (0.0, 1.0, 0.0))
+    _, d, _ = _pinhole_rays(cam, jnp.array([[60.0, 24.0], [32.0, 2.0]]))
+    assert np.dot(d[0], right) > 0
+    assert d[1][1] > np.asarray(cam.forward)[1]
+
+
+def test_zero_aperture_equals_pinhole():
+    cam = _camera(aperture_radius=0.0, focus_distance=2.0)
+    xy = jax.random.uniform(jax.random.key(1), (64, 2)) * jnp.array([RESOLUTION], jnp.float32)
+    u_lens = jax.random.uniform(jax.random.key(2), (64, 2))
+    o, d, _ = _rays(cam, xy, u_lens, jnp.zeros(64))
+    o_pin, d_pin, _ = _pinhole_rays(cam, xy)
+    np.testing.assert_allclose(o, o_pin, atol=1e-6)
+    np.testing.assert_allclose(d, d_pin, atol=2e-6)
+
+
+def test_thin_lens_rays_of_a_pixel_meet_on_the_focal_plane():
+    focus = 3.7
+    radius = 0.25
+    cam = _camera(aperture_radius=radius, focus_distance=focus)
+    n = 256
+    xy = jnp.broadcast_to(jnp.array([11.3, 40.6]), (n, 2))
+    u_lens = jax.random.uniform(jax.random.key(3), (n, 2))
+    o, d, _ = _rays(cam, xy, u_lens, jnp.zeros(n))
+    o, d = np.asarray(o, np.float64), np.asarray(d, np.float64)
+    eye = np.asarray(EYE)
+    forward = np.asarray(cam.forward, np.float64)
+    # Lens points lie on the lens disk (the plane through the eye normal to forward).
+    offsets = o - eye
+    np.testing.assert_allclose(offsets @ forward, 0.0, atol=1e-6)
+    assert np.all(np.linalg.norm(offsets, axis=1) <= radius * (1 + 1e-5))
+    assert np.max(np.linalg.norm(offsets, axis=1)) > 0.8 * radius
+    # Every ray meets the focal plane dot(p - eye, forward) = focus at one point ...
+    t = (focus - offsets @ forward) / (d @ forward)
+    p = o + t[:, None] * d
+    np.testing.assert_allclose(p, np.broadcast_to(p.mean(axis=0), p.shape), atol=2e-5)
+    # ... which is where the pinhole ray through the same raster point meets it.
+    _, d_pin, _ = cam.generate_ray(xy[0])
+    d_pin = np.asarray(d_pin, np.float64)
+    np.testing.assert_allclose(p[0], eye + focus / (d_pin @ forward) * d_pin, atol=2e-5)
+
+
+def test_shutter_times():
+    cam = _camera(shutter=(0.25, 0.75))
+    u = jnp.array([0.0, 0.5, 0.999])
+    xy = jnp.full((3, 2), 10.0)
+    _, _, t = _rays(cam, xy, jnp.zeros((3, 2)), u)
+    np.testing.assert_allclose(t, [0.25, 0.5, 0.7495], atol=1e-6)
+    assert float(cam.generate_ray(xy[0])[2]) == 0.25
+
+
+def test_project_inverts_generate_ray():
+    cam = _camera()
+    xy = jax.random.uniform(jax.random.key(4), (100, 2)) * jnp.array([RESOLUTION], jnp.float32)
+    o, d, _ = _pinhole_rays(cam, xy)
+    depth = jax.random.uniform(jax.random.key(5), (100, 1), minval=0.5, maxval=20.0)
+    projected, visible = jax.vmap(cam.project)(o + depth * d)
+    np.testing.assert_allclose(projected, xy, atol=2e-3)
+    assert bool(jnp.all(visible))
+    behind, visible_behind = cam.project(jnp.asarray(EYE) - 2.0 * cam.forward)
+    assert not bool(visible_behind)
+
+
+def test_importance_is_normalized_over_the_image():
+    """`int W_e(w) cos theta dw = 1` by midpoint quadrature in (theta, phi) around forward.
+
+    The integrand jumps at the image border, so the quadrature error is O(1/n) (3e-5
+    observed at n = 800); the tolerance 2e-3 leaves ample margin and still catches a
+    wrong normalization (a missing cos factor or aspect changes the total by > 1%).
+    """
+    cam = _camera()
+    t = float(cam.tan_half_fov)
+    theta_max = math.atan(t * math.hypot(1.0, cam.aspect)) * 1.01
+    n = 800
+    theta = (np.arange(n) + 0.5) * theta_max / n
+    phi = (np.arange(2 * n) + 0.5) * 2 * np.pi / (2 * n)
+    th, ph = np.meshgrid(theta, phi, indexing="ij")
+    local = np.stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)], -1)
+    frame = np.stack([np.asarray(cam.right), np.asarray(cam.up), np.asarray(cam.forward)])
+    world = jnp.asarray((local @ frame).reshape(-1, 3), jnp.float32)
+    importance = np.asarray(jax.jit(jax.vmap(cam.importance))(world), np.float64)
+    d_omega = np.sin(th).ravel() * (theta_max / n) * (2 * np.pi / (2 * n))
+    total = np.sum(importance * np.cos(th).ravel() * d_omega)
+    assert total == pytest.approx(1.0, abs=2e-3)
+    assert float(cam.importance(-cam.forward)) == 0.0
+
+
+def test_with_resolution_keeps_the_vertical_fov():
+    cam = _camera().with_resolution(10, 20)
+    assert cam.resolution == (10, 20)
+    assert float(cam.fov) == pytest.approx(FOV, rel=1e-5)
+    assert cam.aspect == 0.5
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        (dict(eye=(0, 0, 0), target=(0, 0, 0)), "`eye` and `target` coincide"),
+        (dict(up=(0.0, 0.0, 2.0), target=(0, 0, 1)), "`up`.*parallel"),
+        (dict(fov=180.0), "`fov` must lie in"),
+        (dict(fov=0.0), "`fov` must lie in"),
+        (dict(resolution=(0, 10)), "`resolution` must be two positive integers"),
+        (dict(resolution=(10.5, 10)), "`resolution` must be two positive integers"),
+        (dict(aperture_radius=-0.1), "`aperture_radius` must be finite and >= 0"),
+        (dict(focus_distance=0.0), "`focus_distance` must be finite and > 0"),
+        (dict(shutter=(1.0, 0.0)), "`shutter` must be finite with t_open <= t_close"),
+        (dict(eye=(0, float("nan"), 0)), "`eye` must be a finite 3-vector"),
+    ],
+)
+def test_invalid_cameras_raise(kwargs, message):
+    args = dict(eye=(0, 0, -1), target=(0, 0, 0), up=(0, 1, 0))
+    args.update(kwargs)
+    eye, target, up = args.pop("eye"), args.pop("target"), args.pop("up")
+    with pytest.raises(CameraError, match=message):
+        Camera.look_at(eye, target, up, **args)
+
+
+def test_generate_ray_is_differentiable_in_the_aperture():
+    """d origin / d aperture_radius is the lens offset direction, finite."""
+    cam = _camera(aperture_radius=0.1, focus_distance=2.0)
+
+    def lens_x(radius):
+        c = dataclasses.replace(cam, aperture_radius=radius)
+        o, _, _ = c.generate_ray(jnp.array([5.0, 5.0]), jnp.array([0.9, 0.5]), None)
+        return jnp.dot(o - c.eye, c.right)
+
+    g = jax.grad(lens_x)(jnp.float32(0.1))
+    assert np.isfinite(float(g)) and float(g) > 0
