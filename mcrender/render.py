@@ -1,0 +1,305 @@
+r"""The renderer: camera samples through every pixel, processed in chunks, averaged progressively.
+
+Each pixel `p` of the image is the Monte Carlo estimate
+
+    I_p ≈ (1/N) Σ_s L(r_{p,s}),
+
+with camera rays `r_{p,s}` drawn through the pixel: the film position from the
+pixel filter (box: uniform over the pixel; tent: a tent of radius one pixel
+around its center), jittered on a √N × √N grid when N is a square; the lens
+point uniform on the aperture (thin lens) and the time uniform over the shutter
+(motion blur). The estimate of the *filtered* image `∫ w(x - c_p) L(x) dx` is
+unbiased for either filter, because the film position is drawn from `w` itself.
+
+Work is laid out as (pixels × a chunk of samples): one jitted function per
+scene shape and chunk size evaluates a chunk (a last, shorter chunk compiles
+once more), and the host adds its values to per-pixel float64 sums of `L` and
+`L²` in sample order, so memory is bounded by the chunk and the image is
+bitwise independent of the chunking. Pixels are sharded over `jax.devices()`; every random
+number is a function of (key, pixel, sample, bounce, purpose) alone, so the
+image is bitwise identical on 1 and on N devices and for any chunk size.
+
+Non-finite samples (NaN, ±inf) are counted per pixel, replaced by 0 and
+reported with a warning: never averaged silently into the image.
+"""
+
+import math
+import sys
+import time
+import warnings
+from collections.abc import Callable, Iterator
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from mcrender import rng
+from mcrender.integrators.base import AbstractIntegrator, Sampler
+
+__all__ = ["RenderResult", "render", "render_progressive", "film_position", "tent"]
+
+FILTERS = ("box", "tent")
+
+_COMPILE_EVENTS = (
+    "/jax/core/compile/jaxpr_trace_duration",
+    "/jax/core/compile/jaxpr_to_mlir_module_duration",
+    "/jax/core/compile/backend_compile_duration",
+)
+_compile_seconds = [0.0]
+
+
+def _record_compile_time(event: str, seconds: float, **_) -> None:
+    if event in _COMPILE_EVENTS:
+        _compile_seconds[0] += seconds
+
+
+jax.monitoring.register_event_duration_secs_listener(_record_compile_time)
+
+
+class RenderResult(eqx.Module):
+    """A rendered image with its per-pixel error estimate.
+
+    **Fields:**
+
+    - `image`: `(H, W, 3)` float32 linear RGB, the per-pixel sample mean.
+    - `variance`: `(H, W, 3)` the per-pixel *sample* variance of the camera-sample
+      values (`M2 / (N - 1)`); the variance of the pixel estimate is `variance / spp`.
+    - `nonfinite`: `(H, W)` how many samples of each pixel were not finite (set to 0).
+    - `spp`: samples per pixel accumulated so far.
+    - `seconds`: wall time of the samples so far, excluding compilation.
+    - `compile_seconds`: time spent tracing and compiling the chunk function.
+    """
+
+    image: np.ndarray
+    variance: np.ndarray
+    nonfinite: np.ndarray
+    spp: int
+    seconds: float
+    compile_seconds: float
+
+    @property
+    def stderr(self) -> np.ndarray:
+        """The standard error of each pixel's mean, `√(variance / spp)`."""
+        return np.sqrt(self.variance / max(self.spp, 1))
+
+
+def tent(u):
+    """Warp `u ∈ [0, 1)` to the tent density `1 - |x|` on (-1, 1) (inverse CDF)."""
+    return jnp.where(u < 0.5, jnp.sqrt(2.0 * u) - 1.0, 1.0 - jnp.sqrt(2.0 - 2.0 * u))
+
+
+def film_position(u, sample, spp: int, pixel_filter: str):
+    """The offset in the pixel, `[0, 1)²` for the box filter, of camera sample `sample`.
+
+    When `spp = n²`, sample `s` is jittered in stratum `(s mod n, s div n)` of
+    an `n × n` grid; then the filter's warp is applied.
+    """
+    n = math.isqrt(spp)
+    if n * n == spp and n > 1:
+        stratum = jnp.stack([sample % n, sample // n]).astype(jnp.float32)
+        u = (stratum + u) / n
+    if pixel_filter == "box":
+        return u
+    return 0.5 + tent(u)
+
+
+def _camera_sample(scene, integrator, key, pixel, sample, spp, pixel_filter):
+    width, _ = scene.camera.resolution
+    sampler = Sampler(key=key, pixel=pixel, sample=sample)
+    offset = film_position(sampler.uniforms("film", 2), sample, spp, pixel_filter)
+    xy = jnp.stack([(pixel % width).astype(jnp.float32), (pixel // width).astype(jnp.float32)])
+    origin, direction, t = scene.camera.generate_ray(
+        xy + offset, sampler.uniforms("lens", 2), sampler.uniforms("time", 1)[0]
+    )
+    value, _ = integrator.radiance(scene, origin, direction, t, sampler)
+    return value
+
+
+@eqx.filter_jit
+def _render_chunk(scene, integrator, key, pixels, first_sample, chunk: int, spp: int, filt: str):
+    """The camera-sample values `(pixels, chunk, 3)` of samples `first_sample + [0, chunk)`."""
+    samples = first_sample + jnp.arange(chunk, dtype=jnp.uint32)
+
+    def per_pixel(pixel):
+        return jax.vmap(lambda s: _camera_sample(scene, integrator, key, pixel, s, spp, filt))(
+            samples
+        )
+
+    return jax.vmap(per_pixel)(pixels)
+
+
+class _Accumulator:
+    """Per-pixel float64 sums `Σ L` and `Σ L²`, added in sample order on the host.
+
+    Adding one sample index at a time, in order, makes the sums independent of
+    how samples were grouped into chunks: the image is bitwise the same for any
+    `chunk_spp`. (A per-chunk mean merged with Chan's formula is exact only up
+    to rounding, which differs between chunkings.)
+    """
+
+    def __init__(self, num_pixels: int):
+        self.count = 0
+        self.sum = np.zeros((num_pixels, 3))
+        self.sum_sq = np.zeros((num_pixels, 3))
+        self.nonfinite = np.zeros(num_pixels, np.int64)
+
+    def add(self, values: np.ndarray) -> None:
+        finite = np.all(np.isfinite(values), axis=-1)
+        self.nonfinite += np.sum(~finite, axis=1)
+        values = np.where(finite[..., None], values, 0.0).astype(np.float64)
+        for s in range(values.shape[1]):
+            self.sum += values[:, s]
+            self.sum_sq += values[:, s] ** 2
+        self.count += values.shape[1]
+
+    def mean(self) -> np.ndarray:
+        return self.sum / self.count
+
+    def variance(self) -> np.ndarray:
+        if self.count < 2:
+            return np.full_like(self.sum, np.nan)
+        mean = self.mean()
+        return np.maximum(self.sum_sq - self.count * mean**2, 0.0) / (self.count - 1)
+
+
+def _pixel_layout(num_pixels: int):
+    """The pixel indices padded to a multiple of the device count, sharded over devices."""
+    devices = jax.devices()
+    padded = -(-num_pixels // len(devices)) * len(devices)
+    pixels = np.minimum(np.arange(padded), num_pixels - 1).astype(np.uint32)
+    mesh = Mesh(np.asarray(devices), ("pixels",))
+    return jax.device_put(pixels, NamedSharding(mesh, PartitionSpec("pixels")))
+
+
+def _check(scene, integrator, spp, chunk_spp, pixel_filter):
+    if not isinstance(integrator, AbstractIntegrator):
+        raise TypeError(
+            f"`integrator` must be an mcrender integrator (an AbstractIntegrator), "
+            f"got {type(integrator).__name__}."
+        )
+    if not isinstance(spp, int) or spp < 1:
+        raise ValueError(f"`spp` must be a positive int, got {spp!r}.")
+    if chunk_spp is not None and (not isinstance(chunk_spp, int) or chunk_spp < 1):
+        raise ValueError(f"`chunk_spp` must be a positive int or None, got {chunk_spp!r}.")
+    if pixel_filter not in FILTERS:
+        raise ValueError(f"`pixel_filter` must be one of {FILTERS}, got {pixel_filter!r}.")
+    if hasattr(scene, "validate_for_rendering"):
+        scene.validate_for_rendering()
+
+
+def render_progressive(
+    scene,
+    integrator: AbstractIntegrator,
+    *,
+    spp: int,
+    key,
+    chunk_spp: int | None = None,
+    max_rays_per_chunk: int = 1 << 18,
+    pixel_filter: str = "box",
+) -> Iterator[RenderResult]:
+    """Render, yielding the image accumulated so far after every chunk of samples.
+
+    Arguments as for `render`. The last result yielded is the final image.
+    """
+    _check(scene, integrator, spp, chunk_spp, pixel_filter)
+    width, height = scene.camera.resolution
+    num_pixels = width * height
+    if chunk_spp is None:
+        chunk_spp = max(1, min(spp, max_rays_per_chunk // num_pixels))
+    pixels = _pixel_layout(num_pixels)
+    acc = _Accumulator(num_pixels)
+    compile_seconds = seconds = 0.0
+    for first in range(0, spp, chunk_spp):
+        chunk = min(chunk_spp, spp - first)
+        start, compiled_before = time.perf_counter(), _compile_seconds[0]
+        values = _render_chunk(
+            scene, integrator, key, pixels, jnp.uint32(first), chunk, spp, pixel_filter
+        )
+        values = np.asarray(values)[:num_pixels]
+        compiling = _compile_seconds[0] - compiled_before  # JAX's own compile-time events
+        compile_seconds += compiling
+        seconds += time.perf_counter() - start - compiling
+        acc.add(values)
+        yield RenderResult(
+            image=acc.mean().reshape(height, width, 3).astype(np.float32),
+            variance=acc.variance().reshape(height, width, 3).astype(np.float32),
+            nonfinite=acc.nonfinite.reshape(height, width).copy(),
+            spp=acc.count,
+            seconds=seconds,
+            compile_seconds=compile_seconds,
+        )
+
+
+def render(
+    scene,
+    integrator: AbstractIntegrator,
+    *,
+    spp: int,
+    key,
+    chunk_spp: int | None = None,
+    max_rays_per_chunk: int = 1 << 18,
+    pixel_filter: str = "box",
+    progress: bool = False,
+    callback: Callable[[RenderResult], None] | None = None,
+) -> RenderResult:
+    """Render `scene` with `integrator` at `spp` samples per pixel.
+
+    **Arguments:**
+
+    - `scene`: a `mcrender.scene.Scene` (its camera fixes the resolution).
+    - `integrator`: e.g. `PathTracer(...)`, `AmbientOcclusion(...)`.
+    - `spp`: samples per pixel.
+    - `key`: a `jax.random` key; the same key gives the bitwise-same image.
+    - `chunk_spp`: samples per pixel in one compiled chunk (default: as many as
+      fit `max_rays_per_chunk` camera rays). The image does not depend on it.
+    - `pixel_filter`: "box" (uniform over the pixel) or "tent" (radius one pixel).
+    - `progress`: print a progress bar (samples per second, time left) on stderr.
+    - `callback`: called with the `RenderResult` so far after every chunk.
+
+    **Returns:**
+
+    A `RenderResult` (image, per-pixel variance, non-finite counts, timings).
+    """
+    rng.seed_words(key)  # a clear error for a bad key before any tracing
+    result = None
+    width, height = scene.camera.resolution
+    for result in render_progressive(
+        scene,
+        integrator,
+        spp=spp,
+        key=key,
+        chunk_spp=chunk_spp,
+        max_rays_per_chunk=max_rays_per_chunk,
+        pixel_filter=pixel_filter,
+    ):
+        if progress:
+            _print_progress(result, spp, width * height)
+        if callback is not None:
+            callback(result)
+    if progress:
+        print(file=sys.stderr)
+    bad = int(result.nonfinite.sum())
+    if bad:
+        warnings.warn(
+            f"{bad} of {spp * width * height} samples were not finite (NaN or inf) and were "
+            f"counted as 0; `RenderResult.nonfinite` shows where.",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+    return result
+
+
+def _print_progress(result: RenderResult, spp: int, num_pixels: int) -> None:
+    rate = result.spp * num_pixels / max(result.seconds, 1e-9)
+    left = (spp - result.spp) * num_pixels / rate
+    width = 30
+    filled = int(width * result.spp / spp)
+    bar = "#" * filled + "-" * (width - filled)
+    print(
+        f"\r[{bar}] {result.spp}/{spp} spp  {rate / 1e6:6.2f} M samples/s  {left:6.1f} s left",
+        end="",
+        file=sys.stderr,
+        flush=True,
+    )
