@@ -10,13 +10,8 @@
   literal, so CI is deterministic; the seed is printed on failure.
 """
 
-import os
-
-# Keep XLA's CPU thread pools small on the 2-core CI machine; must precede `import jax`.
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false")
-
-import jax  # noqa: E402
-import pytest  # noqa: E402
+import jax
+import pytest
 
 jax.config.update("jax_numpy_rank_promotion", "raise")
 

@@ -1,0 +1,146 @@
+"""The renderer: the estimate it averages, its error bars, determinism, non-finite samples.
+
+Statistical checks use |z| < 4.5 (two-sided p ≈ 7e-6 each; under 1e-4 for the file).
+"""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mcrender import scenes
+from mcrender.frame import dot
+from mcrender.integrators.base import AbstractIntegrator
+from mcrender.render import film_position, render, render_progressive, tent
+
+
+class _EyeLight(AbstractIntegrator):
+    """|cos| between the camera ray and the hit's normal, plus emission: a cheap deterministic
+    function of the ray, so the render's only randomness is the film sample."""
+
+    def radiance(self, scene, origin, direction, time, sampler):
+        si = scene.intersect(origin, direction, time)
+        shade = jnp.where(si.hit, jnp.abs(dot(si.geometric_normal, direction)), 0.0)
+        return shade * jnp.ones(3) + si.emission, {}
+
+
+class _Uniform(AbstractIntegrator):
+    """Radiance = one uniform of the "test" stream: E = 1/2, Var = 1/12, known exactly."""
+
+    def radiance(self, scene, origin, direction, time, sampler):
+        return sampler.uniforms("test", 1)[0] * jnp.ones(3), {}
+
+
+class _NaNLeft(AbstractIntegrator):
+    """NaN on the left half of the image (film x < 0 in camera space), 1 elsewhere."""
+
+    def radiance(self, scene, origin, direction, time, sampler):
+        left = dot(direction, scene.camera.right) < 0
+        return jnp.where(left, jnp.nan, 1.0) * jnp.ones(3), {}
+
+
+@pytest.fixture(scope="module")
+def box():
+    scene = scenes.cornell_box()
+    return eqx.tree_at(lambda s: s.camera, scene, scene.camera.with_resolution(16, 12))
+
+
+def test_image_shape_and_error_estimate_of_a_known_estimator(box):
+    spp = 64
+    result = render(box, _Uniform(), spp=spp, key=jax.random.key(0))
+    assert result.image.shape == (12, 16, 3) and result.spp == spp
+    # Each pixel's mean of 64 U(0,1) values: sd sqrt(1/12/64) = 0.036. Over all pixels
+    # the grand mean has sd 0.036 / sqrt(192).
+    grand = result.image[..., 0].mean()
+    assert abs(grand - 0.5) < 4.5 * np.sqrt(1 / 12 / spp / 192)
+    # The per-pixel sample variance averages to 1/12 (sd of the average ≈ 0.0013).
+    assert result.variance[..., 0].mean() == pytest.approx(1 / 12, abs=0.006)
+    np.testing.assert_allclose(result.stderr, np.sqrt(result.variance / spp))
+
+
+def test_bitwise_identical_for_any_chunking(box):
+    key = jax.random.key(3)
+    whole = render(box, _EyeLight(), spp=9, key=key)
+    for chunk in (1, 4):
+        part = render(box, _EyeLight(), spp=9, key=key, chunk_spp=chunk)
+        np.testing.assert_array_equal(part.image, whole.image)
+        np.testing.assert_array_equal(part.variance, whole.variance)
+    other = render(box, _EyeLight(), spp=9, key=jax.random.key(4))
+    assert not np.array_equal(other.image, whole.image)
+
+
+def test_progressive_results_and_callback(box):
+    seen = []
+    final = render(box, _Uniform(), spp=6, key=jax.random.key(0), chunk_spp=2, callback=seen.append)
+    assert [r.spp for r in seen] == [2, 4, 6]
+    np.testing.assert_array_equal(seen[-1].image, final.image)
+    steps = list(render_progressive(box, _Uniform(), spp=4, key=jax.random.key(0), chunk_spp=3))
+    assert [r.spp for r in steps] == [3, 4]
+    assert final.compile_seconds >= 0 and final.seconds >= 0
+
+
+def test_progress_bar_prints_rate_and_time_left(box, capsys):
+    render(box, _Uniform(), spp=2, key=jax.random.key(0), chunk_spp=1, progress=True)
+    err = capsys.readouterr().err
+    assert "2/2 spp" in err and "samples/s" in err and "left" in err
+
+
+def test_non_finite_samples_are_counted_and_reported(box):
+    with pytest.warns(RuntimeWarning, match="not finite"):
+        result = render(box, _NaNLeft(), spp=4, key=jax.random.key(0))
+    # Pixel columns 0..7 of 16 look left of the view axis: exactly half the pixels.
+    assert result.nonfinite.sum() == 4 * 12 * 8
+    assert np.all(result.nonfinite[:, :8] == 4) and np.all(result.nonfinite[:, 8:] == 0)
+    assert np.all(np.isfinite(result.image))
+
+
+def test_tent_filter_warp_and_stratified_film_positions():
+    u = jnp.linspace(0.0, 1.0, 100_001)[:-1]
+    x = np.asarray(tent(u))
+    # The tent's CDF at x: F(x) = (1 + x)²/2 for x < 0, so F(-0.5) = 1/8.
+    assert np.mean(x < -0.5) == pytest.approx(1 / 8, abs=1e-4)
+    assert x.min() >= -1 and x.max() <= 1
+    positions = jax.vmap(lambda s: film_position(jnp.full(2, 0.5), s, 16, "box"))(
+        jnp.arange(16, dtype=jnp.uint32)
+    )
+    cells = {tuple(c) for c in np.floor(np.asarray(positions) * 4).astype(int)}
+    assert len(cells) == 16  # one sample per stratum of the 4x4 grid
+
+
+def test_bad_arguments_raise_clear_errors(box):
+    with pytest.raises(TypeError, match="integrator"):
+        render(box, lambda *a: 0, spp=1, key=jax.random.key(0))
+    with pytest.raises(ValueError, match="spp"):
+        render(box, _Uniform(), spp=0, key=jax.random.key(0))
+    with pytest.raises(ValueError, match="pixel_filter"):
+        render(box, _Uniform(), spp=1, key=jax.random.key(0), pixel_filter="gauss")
+
+
+_TWO_DEVICES = textwrap.dedent(
+    """
+    import sys, equinox as eqx, jax, jax.numpy as jnp, numpy as np
+    sys.path.insert(0, {tests!r})
+    from test_render import _EyeLight
+    from mcrender import scenes
+    from mcrender.render import render
+    assert len(jax.devices()) == 2, jax.devices()
+    scene = scenes.cornell_box()
+    scene = eqx.tree_at(lambda s: s.camera, scene, scene.camera.with_resolution(16, 12))
+    np.save({out!r}, render(scene, _EyeLight(), spp=9, key=jax.random.key(3)).image)
+    """
+)
+
+
+def test_bitwise_identical_on_two_devices(box, tmp_path):
+    out = tmp_path / "two.npy"
+    script = _TWO_DEVICES.format(tests=os.path.dirname(__file__), out=str(out))
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    subprocess.run([sys.executable, "-c", script], env=env, check=True, timeout=300)
+    one = render(box, _EyeLight(), spp=9, key=jax.random.key(3)).image
+    np.testing.assert_array_equal(np.load(out), one)
