@@ -1,0 +1,54 @@
+"""mcrender: a differentiable Monte Carlo estimator lab in pure JAX.
+
+The public API, re-exported explicitly. Modules by layer:
+
+- leaves: `rng` (the one key design), `warp` (warps and pdfs), `frame`, `bsdf`;
+- tools: `mc` (estimators and their error), `stats` (chi-square and mean tests);
+- scene queries: `geometry` (BVH), `scene`, `emitters`, `camera`, `scenes`;
+- estimators: `integrators`, and `render` to average them into images; `image` output.
+"""
+
+from mcrender import (
+    bsdf,
+    camera,
+    emitters,
+    frame,
+    geometry,
+    image,
+    integrators,
+    mc,
+    rng,
+    scenes,
+    stats,
+    warp,
+)
+from mcrender import scene as scene
+from mcrender.camera import Camera
+from mcrender.render import RenderResult, render, render_progressive
+from mcrender.scene import Mesh, Scene, SceneError, load
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Camera",
+    "Mesh",
+    "RenderResult",
+    "Scene",
+    "SceneError",
+    "bsdf",
+    "camera",
+    "emitters",
+    "frame",
+    "geometry",
+    "image",
+    "integrators",
+    "load",
+    "mc",
+    "render",
+    "render_progressive",
+    "rng",
+    "scene",
+    "scenes",
+    "stats",
+    "warp",
+]
