@@ -1,0 +1,408 @@
+"""Jitted BVH traversal: closest hit (`intersect`) and any hit (`occluded`).
+
+Rays are traced by a pool of `pool` lanes (structure of arrays, one entry per
+lane). Each step, every lane does one unit of work on its current item: an
+interior node (slab test of its `W` child boxes, children ordered near first, the
+nearest taken next, the others pushed on a small per-lane stack) or one triangle
+of a leaf (the watertight test; the next triangle of the leaf follows, after the
+last one the stack is popped). Under vectorization every step costs one node test
+plus one triangle test for every lane, so the unit of work is kept small and equal.
+A lane whose stack runs empty has finished its ray: every `refill_every` steps
+finished lanes write their results and take the next rays of the batch
+(persistent threads), so a slow ray never holds the whole batch, only its lane.
+
+Performance notes (XLA CPU, measured in benchmarks/RESULTS.md): gathered node and
+triangle rows are transposed to structure of arrays (one `(pool,)` array per
+field), and the slab results and triangle results are materialized through a
+`lax.cond` (see `_materialize`) because XLA otherwise recomputes them in each of
+their consumers.
+
+Visibility is not differentiable (no edge sampling): inputs and outputs pass
+through `lax.stop_gradient`.
+"""
+
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mcrender._typing import Array, Bool, Float, Int
+from mcrender.geometry.bvh import BVH
+from mcrender.geometry.triangle import ShearedRay, intersect_sheared, shear_points, shear_ray
+
+_DONE = np.int32(np.iinfo(np.int32).min)  # "no item": the lane's stack is empty
+_GAMMA3 = (
+    3 * float(np.finfo(np.float32).eps) * 0.5 / (1 - 3 * float(np.finfo(np.float32).eps) * 0.5)
+)
+_FAR_SCALE = 1.0 + 2.0 * _GAMMA3  # pbrt's conservative slab test: tfar *= 1 + 2 gamma_3
+_TINY = 1e-20  # |d| below this is treated as +-1e-20 for the inverse direction
+
+
+class Hit(eqx.Module):
+    """Closest hits of a batch of rays.
+
+    - `t`: ray parameter of the hit, `inf` on a miss.
+    - `prim`: triangle index, `-1` on a miss.
+    - `u, v`: barycentrics of vertices 1 and 2, `p = (1 - u - v) p0 + u p1 + v p2`
+      (0 on a miss).
+    """
+
+    t: Float[Array, " n"]
+    prim: Int[Array, " n"]
+    u: Float[Array, " n"]
+    v: Float[Array, " n"]
+
+
+class _Rays(NamedTuple):
+    """Per-lane ray constants."""
+
+    ox: Array
+    oy: Array
+    oz: Array
+    ix: Array  # inverse direction
+    iy: Array
+    iz: Array
+    kx: Array  # watertight permutation and shear
+    ky: Array
+    kz: Array
+    sx: Array
+    sy: Array
+    sz: Array
+
+
+class _Lanes(NamedTuple):
+    rid: Array  # ray id of the lane, n when idle
+    ray: _Rays
+    t: Array  # closest t so far (starts at t_max)
+    code: Array  # row in tri_data of the closest hit, -1 none
+    b1: Array
+    b2: Array
+    cur: Array  # current item: node >= 0, triangle row -(i + 1), or _DONE
+    sp: Array  # stack size; stack[:, 0] holds _DONE
+    stack: Array  # (pool, capacity) int32
+
+
+def _ray_constants(ox, oy, oz, dx, dy, dz) -> _Rays:
+    def inverse(d):
+        return 1.0 / jnp.where(jnp.abs(d) < _TINY, jnp.where(d < 0, -_TINY, _TINY), d)
+
+    sheared = shear_ray(dx, dy, dz)
+    return _Rays(
+        ox,
+        oy,
+        oz,
+        inverse(dx),
+        inverse(dy),
+        inverse(dz),
+        sheared.kx,
+        sheared.ky,
+        sheared.kz,
+        sheared.sx,
+        sheared.sy,
+        sheared.sz,
+    )
+
+
+def _materialize(tree, token):
+    """Identity that makes XLA compute `tree` once into buffers.
+
+    XLA's CPU backend fuses cheap elementwise producers into *every* consumer, so a
+    value used by several fusions is recomputed by each of them (the slab test was
+    evaluated six times per step). Passing it through a conditional on a predicate
+    the compiler cannot fold (`token`, always true) forces one materialized result.
+    """
+    return jax.lax.cond(token, lambda x: x, lambda x: jax.tree.map(jnp.zeros_like, x), tree)
+
+
+def _soa(rows):
+    """Gathered rows `(pool, k)` as `(k, pool)`: each field one contiguous array."""
+    return rows.T
+
+
+def _slab(box, ray: _Rays, t_max):
+    """Slab test of the `W` child boxes per lane: lists of `(pool,)` `hit` and `t_near`.
+
+    Structure of arrays: one `(pool,)` array per child and coordinate, which XLA's
+    CPU backend vectorizes far better than `(pool, W)` rows.
+    """
+    width = box.shape[0] // 6
+    positive = (ray.ix >= 0, ray.iy >= 0, ray.iz >= 0)
+    origin = (ray.ox, ray.oy, ray.oz)
+    inverse = (ray.ix, ray.iy, ray.iz)
+    hits, nears = [], []
+    for i in range(width):
+        near, far = [], []
+        for k in range(3):
+            lo, hi = box[k * width + i], box[(k + 3) * width + i]
+            near_plane = jnp.where(positive[k], lo, hi)
+            far_plane = jnp.where(positive[k], hi, lo)
+            near.append((near_plane - origin[k]) * inverse[k])
+            far.append((far_plane - origin[k]) * inverse[k])
+        t_near = jnp.maximum(jnp.maximum(near[0], near[1]), jnp.maximum(near[2], 0.0))
+        t_far = jnp.minimum(jnp.minimum(far[0], far[1]), far[2]) * _FAR_SCALE
+        hits.append(t_near <= jnp.minimum(t_far, t_max))
+        nears.append(t_near)
+    return hits, nears
+
+
+def _triangle_test(bvh: BVH, item, ray: _Rays, t_max):
+    """Watertight test of one triangle per lane: `(hit, t, b1, b2, last)`."""
+    row = _soa(bvh.tri_data[item])  # (10, pool)
+    sheared = ShearedRay(ray.kx, ray.ky, ray.kz, ray.sx, ray.sy, ray.sz)
+    x, y, z = [], [], []
+    for vertex in range(3):
+        xv, yv, zv = shear_points(
+            sheared,
+            row[3 * vertex],
+            row[3 * vertex + 1],
+            row[3 * vertex + 2],
+            ray.ox,
+            ray.oy,
+            ray.oz,
+        )
+        x.append(xv)
+        y.append(yv)
+        z.append(zv)
+    flags = row[9]
+    flip = (flags == 1.0) | (flags == 3.0)
+    hit, t, b1, b2 = intersect_sheared(x, y, z, flip, t_max)
+    return hit, t, b1, b2, flags >= 2.0
+
+
+def _step(bvh: BVH, st: _Lanes, any_hit: bool) -> _Lanes:
+    """One unit of work per lane: visit the current node or test one triangle of a leaf."""
+    pool = st.cur.shape[0]
+    lanes = jnp.arange(pool)
+    active = st.cur != _DONE
+    is_node = st.cur >= 0
+    is_leaf = active & ~is_node
+    node = jnp.where(is_node, st.cur, 0)
+    item = jnp.where(is_leaf, -st.cur - 1, 0)
+    box = _soa(bvh.wide_box.reshape(bvh.wide_box.shape[0], -1)[node])
+    child = _soa(bvh.wide_child[node])
+    width = child.shape[0]
+    token = st.sp[0] >= 0
+    hits, nears = _slab(box, st.ray, st.t)
+    hits = [h & is_node for h in hits]
+    keys = [jnp.where(h, t, jnp.inf) for h, t in zip(hits, nears, strict=True)]
+    hits, keys = _materialize((hits, keys), token)
+    num_hit = sum(h.astype(jnp.int32) for h in hits)
+    ranks = [
+        sum(
+            ((keys[j] < keys[i]) | ((keys[j] == keys[i]) & (j < i))).astype(jnp.int32)
+            for j in range(width)
+            if j != i
+        )
+        for i in range(width)
+    ]
+    nearest = sum(jnp.where(hits[i] & (ranks[i] == 0), child[i], 0) for i in range(width))
+    capacity = st.stack.shape[1]
+    stack = st.stack
+    for i in range(width):
+        position = jnp.where(hits[i] & (ranks[i] > 0), st.sp + num_hit - 1 - ranks[i], capacity)
+        stack = stack.at[lanes, position].set(child[i], mode="drop")
+    hit, t_tri, b1, b2, last = _materialize(_triangle_test(bvh, item, st.ray, st.t), token)
+    closer = is_leaf & hit
+    t = jnp.where(closer, t_tri, st.t)
+    code = jnp.where(closer, item, st.code)
+    b1 = jnp.where(closer, b1, st.b1)
+    b2 = jnp.where(closer, b2, st.b2)
+    descend = num_hit > 0
+    next_tri = is_leaf & ~last
+    popped = stack[lanes, jnp.maximum(st.sp - 1, 0)]
+    pop = active & ~descend & ~next_tri
+    cur = jnp.where(
+        descend, nearest, jnp.where(next_tri, st.cur - 1, jnp.where(pop, popped, st.cur))
+    )
+    cur = jnp.where(active, cur, _DONE)
+    sp = jnp.where(descend, st.sp + num_hit - 1, jnp.where(pop, st.sp - 1, st.sp))
+    if any_hit:
+        cur = jnp.where(closer, _DONE, cur)
+    return st._replace(t=t, code=code, b1=b1, b2=b2, cur=cur, sp=sp, stack=stack)
+
+
+def _trace(bvh: BVH, origins, directions, t_max, *, any_hit: bool, pool: int, refill_every: int):
+    n = origins.shape[0]
+    pool = max(1, min(pool, n))
+    capacity = (bvh.width - 1) * bvh.depth + 2
+    soa = (
+        origins[:, 0],
+        origins[:, 1],
+        origins[:, 2],
+        directions[:, 0],
+        directions[:, 1],
+        directions[:, 2],
+        t_max,
+    )
+
+    def load(rid):
+        safe = jnp.minimum(rid, n - 1)
+        ox, oy, oz, dx, dy, dz, tm = (a[safe] for a in soa)
+        return _ray_constants(ox, oy, oz, dx, dy, dz), tm
+
+    rid0 = jnp.arange(pool, dtype=jnp.int32)
+    ray0, tm0 = load(rid0)
+    stack0 = jnp.zeros((pool, capacity), jnp.int32).at[:, 0].set(_DONE)
+    lanes0 = _Lanes(
+        rid=rid0,
+        ray=ray0,
+        t=tm0,
+        code=jnp.full(pool, -1, jnp.int32),
+        b1=jnp.zeros(pool),
+        b2=jnp.zeros(pool),
+        cur=jnp.zeros(pool, jnp.int32),
+        sp=jnp.ones(pool, jnp.int32),
+        stack=stack0,
+    )
+    out0 = (
+        jnp.full(n, jnp.inf),
+        jnp.full(n, -1, jnp.int32),
+        jnp.zeros(n),
+        jnp.zeros(n),
+    )
+
+    def refill(st: _Lanes, next_rid, out):
+        finished = (st.cur == _DONE) & (st.rid < n)
+        dst = jnp.where(finished, st.rid, n)
+        out = tuple(
+            o.at[dst].set(v, mode="drop")
+            for o, v in zip(out, (st.t, st.code, st.b1, st.b2), strict=True)
+        )
+        rank = jnp.cumsum(finished) - 1
+        new_rid = jnp.where(finished, next_rid + rank, st.rid).astype(jnp.int32)
+        new_rid = jnp.where(finished & (new_rid >= n), n, new_rid)
+        fresh = finished & (new_rid < n)
+        ray, tm = load(new_rid)
+        ray = _Rays(*(jnp.where(fresh, a, b) for a, b in zip(ray, st.ray, strict=True)))
+        st = _Lanes(
+            rid=new_rid,
+            ray=ray,
+            t=jnp.where(fresh, tm, st.t),
+            code=jnp.where(fresh, -1, st.code),
+            b1=jnp.where(fresh, 0.0, st.b1),
+            b2=jnp.where(fresh, 0.0, st.b2),
+            cur=jnp.where(fresh, 0, st.cur),
+            sp=jnp.where(fresh, 1, st.sp),
+            stack=st.stack,
+        )
+        next_rid = jnp.minimum(next_rid + jnp.sum(finished), n)
+        return st, next_rid, out
+
+    def cond(carry):
+        st, next_rid, _ = carry
+        return (next_rid < n) | jnp.any(st.rid < n)
+
+    def body(carry):
+        st, next_rid, out = carry
+        st = jax.lax.fori_loop(0, refill_every, lambda _, s: _step(bvh, s, any_hit), st)
+        return refill(st, next_rid, out)
+
+    _, _, out = jax.lax.while_loop(cond, body, (lanes0, jnp.int32(pool), out0))
+    return out
+
+
+def _as_rays(origins, directions):
+    origins = jax.lax.stop_gradient(jnp.asarray(origins, jnp.float32))
+    directions = jax.lax.stop_gradient(jnp.asarray(directions, jnp.float32))
+    if origins.ndim != 2 or origins.shape[1] != 3 or directions.shape != origins.shape:
+        raise ValueError(
+            "`origins` and `directions` must both have shape (n, 3), got "
+            f"{origins.shape} and {directions.shape}."
+        )
+    return origins, directions
+
+
+@eqx.filter_jit
+def intersect(
+    bvh: BVH,
+    origins: Float[Array, "n 3"],
+    directions: Float[Array, "n 3"],
+    *,
+    pool: int = 2048,
+    refill_every: int = 4,
+) -> Hit:
+    """Closest hit of each ray `o + t d`, `t > 0`, with the mesh of `bvh`.
+
+    `t* = min { t > 0 : o + t d in some triangle }` by a watertight test (a ray
+    through a shared edge or vertex of a closed mesh cannot slip through);
+    `d` need not be normalized (`t` is in units of `|d|`).
+
+    **Arguments:**
+
+    - `bvh`: from `build_bvh`.
+    - `origins`, `directions`: `(n, 3)` rays.
+    - `pool`: lanes traced at once (persistent threads).
+    - `refill_every`: traversal steps between two refills of finished lanes.
+
+    **Returns:**
+
+    A `Hit` with `t` (`inf` on a miss), `prim` (`-1`), barycentrics `u, v` of
+    vertices 1 and 2. Not differentiable (`stop_gradient`).
+    """
+    origins, directions = _as_rays(origins, directions)
+    n = origins.shape[0]
+    if n == 0:
+        z = jnp.zeros(0)
+        return Hit(t=z, prim=jnp.zeros(0, jnp.int32), u=z, v=z)
+    t, code, b1, b2 = _trace(
+        bvh,
+        origins,
+        directions,
+        jnp.full(n, jnp.inf),
+        any_hit=False,
+        pool=pool,
+        refill_every=refill_every,
+    )
+    missed = code < 0
+    prim = jnp.where(missed, -1, bvh.prim_index[jnp.maximum(code, 0)])
+    rot = bvh.tri_rot[jnp.maximum(code, 0)]
+    weights = jnp.stack([1.0 - b1 - b2, b1, b2], axis=1)  # of stored vertices a, b, c
+
+    def weight_of(vertex):  # face vertex j is stored vertex (j - rot) mod 3
+        return jnp.take_along_axis(weights, ((vertex - rot) % 3)[:, None], axis=1)[:, 0]
+
+    u = jnp.where(missed, 0.0, weight_of(1))
+    v = jnp.where(missed, 0.0, weight_of(2))
+    hit = Hit(t=jnp.where(missed, jnp.inf, t), prim=prim, u=u, v=v)
+    return jax.lax.stop_gradient(hit)
+
+
+@eqx.filter_jit
+def occluded(
+    bvh: BVH,
+    origins: Float[Array, "n 3"],
+    directions: Float[Array, "n 3"],
+    t_max: Float[Array, " n"],
+    *,
+    pool: int = 2048,
+    refill_every: int = 4,
+) -> Bool[Array, " n"]:
+    """Whether each ray `o + t d` hits the mesh at some `t` in `(0, t_max)` (any hit).
+
+    Traversal stops at the first hit found (shadow rays). Consistent with
+    `intersect`: `occluded(t_max) == (intersect().t < t_max)` up to rays whose
+    closest hit lies at `t_max` within rounding.
+
+    **Arguments:**
+
+    - `bvh`: from `build_bvh`.
+    - `origins`, `directions`: `(n, 3)` rays.
+    - `t_max`: `(n,)` or scalar exclusive bound (e.g. `1 - eps` for a segment to a
+      light point with `d = p_light - o`).
+    - `pool`, `refill_every`: as for `intersect`.
+
+    **Returns:**
+
+    `(n,)` booleans. Not differentiable (`stop_gradient`).
+    """
+    origins, directions = _as_rays(origins, directions)
+    n = origins.shape[0]
+    t_max = jax.lax.stop_gradient(jnp.broadcast_to(jnp.asarray(t_max, jnp.float32), (n,)))
+    if n == 0:
+        return jnp.zeros(0, bool)
+    t, code, _, _ = _trace(
+        bvh, origins, directions, t_max, any_hit=True, pool=pool, refill_every=refill_every
+    )
+    return code >= 0
