@@ -210,7 +210,8 @@ class Emitters(eqx.Module):
     sky: ConstantSky | None
     triangle_to_light: Int[Array, " f"]
     selection: warp.PiecewiseConstant1D | None
-    scene_radius: float = eqx.field(static=True)
+    # An array, not a static field: scenes that differ only in size share compiled code.
+    scene_radius: Float[Array, ""]
     strategy: str = eqx.field(static=True)
 
     @classmethod
@@ -256,7 +257,7 @@ class Emitters(eqx.Module):
             sky=sky,
             triangle_to_light=jnp.asarray(triangle_to_light),
             selection=None,
-            scene_radius=float(scene_radius),
+            scene_radius=jnp.asarray(scene_radius, jnp.float32),
             strategy=strategy,
         )
         return emitters.rebuild_selection()
