@@ -13,7 +13,9 @@ the object) it measures closest-hit rays/s of mcrender, Embree (`rtcIntersect1`
 per ray through embreex, single-threaded) and trimesh (pure numpy; fewer rays,
 scaled). Runs alternate between the tracers and the best of `--repeats` runs is
 kept, so a shared, noisy machine penalizes both alike; ratios are to Embree in the
-same run. jit compile time and BVH build time (also at 1M triangles) are reported
+same run. The "vmapped 1-ray calls" row traces the same rays the way the
+integrators' per-sample kernels do, `vmap(lambda o, d: intersect(bvh, o[None], d[None]))`.
+jit compile time and BVH build time (also at 1M triangles) are reported
 separately. Prints a Markdown table (copy it into benchmarks/RESULTS.md).
 
 For a single-core comparison (XLA splits large loops over the available cores,
@@ -89,7 +91,13 @@ def _best_rate(fn, n, repeats):
     return best
 
 
-def measure(name, vertices, faces, ray_sets, *, repeats, trimesh_rays):
+def vmapped_intersect(bvh, origins, directions):
+    """`intersect` as the per-sample kernels call it: one ray per call, lifted by `vmap`."""
+    hit = jax.vmap(lambda o, d: intersect(bvh, o[None], d[None]))(origins, directions)
+    return jax.tree.map(lambda x: x[:, 0], hit)
+
+
+def measure(name, vertices, faces, ray_sets, *, repeats, trimesh_rays, vmapped=()):
     import trimesh
     from embreex import rtcore_scene
     from embreex.mesh_construction import TriangleMesh
@@ -105,12 +113,17 @@ def measure(name, vertices, faces, ray_sets, *, repeats, trimesh_rays):
     embree_build_s = time.perf_counter() - start
     caster = RayMeshIntersector(trimesh.Trimesh(vertices, faces, process=False))
     rows = []
-    for ray_name, (o, d) in ray_sets.items():
+    runs = [(ray_name, rays, intersect) for ray_name, rays in ray_sets.items()]
+    runs += [
+        (f"{ray_name}, vmapped 1-ray calls", ray_sets[ray_name], vmapped_intersect)
+        for ray_name in vmapped
+    ]
+    for ray_name, (o, d), tracer in runs:
         n = len(o)
         oj, dj = jnp.asarray(o), jnp.asarray(d)
         jax.clear_caches()
         start = time.perf_counter()
-        compiled = jax.jit(intersect).lower(bvh, oj, dj).compile()
+        compiled = jax.jit(tracer).lower(bvh, oj, dj).compile()
         compile_s = time.perf_counter() - start
         ours = compiled(bvh, oj, dj)
         prim = np.asarray(ours.prim)
@@ -166,12 +179,14 @@ def main():
     sphere_v, sphere_f = make_displaced_sphere(72)
     cornell_name, cornell_v, cornell_f = cornell_mesh()
     rows = []
-    for name, v, f in (
-        ("displaced sphere", sphere_v, sphere_f),
-        (cornell_name, cornell_v, cornell_f),
+    for name, v, f, vmapped in (
+        ("displaced sphere", sphere_v, sphere_f, ("incoherent",)),
+        (cornell_name, cornell_v, cornell_f, ()),
     ):
         ray_sets = {"incoherent": incoherent_rays(rng, v, n), "camera": camera_rays(v, n)}
-        rows += measure(name, v, f, ray_sets, repeats=repeats, trimesh_rays=trimesh_rays)
+        rows += measure(
+            name, v, f, ray_sets, repeats=repeats, trimesh_rays=trimesh_rays, vmapped=vmapped
+        )
 
     start = time.perf_counter()
     big_v, big_f = make_displaced_sphere(big_subdivisions)

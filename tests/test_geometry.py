@@ -453,6 +453,43 @@ def test_vmap_and_fori_loop_agree_with_batch(scene):
     np.testing.assert_allclose(np.asarray(total), 2 * np.where(np.isfinite(batch.t), batch.t, 0))
 
 
+def test_vmapped_calls_route_to_the_batched_traversal(scene):
+    """Nested vmaps, unbatched arguments, `occluded` and a batched BVH all match a batch."""
+    bvh = build_bvh(scene["vertices"], scene["faces"], width=4)
+    rng = np.random.default_rng(11)
+    o = jnp.asarray(rng.uniform(-2, 2, (4, 8, 3)), jnp.float32)
+    d = jnp.asarray(_unit(rng, 32).reshape(4, 8, 3), jnp.float32)
+    t_max = jnp.asarray(rng.uniform(0.0, 4.0, (4, 8)), jnp.float32)
+    batch = intersect(bvh, o.reshape(-1, 3), d.reshape(-1, 3), pool=16)
+    nested = jax.vmap(jax.vmap(lambda oi, di: intersect(bvh, oi[None], di[None], pool=16)))(o, d)
+    for name in ("t", "prim", "u", "v"):
+        np.testing.assert_array_equal(
+            np.asarray(getattr(nested, name)).reshape(-1), np.asarray(getattr(batch, name))
+        )
+    # The vmapped call is traced as one batch: the lanes' stack is (8, capacity), where
+    # batching the loop itself would carry a (8, 1, capacity) stack.
+    jaxpr = str(
+        jax.make_jaxpr(jax.vmap(lambda oi, di: intersect(bvh, oi[None], di[None], pool=16).t))(
+            o[0], d[0]
+        )
+    )
+    capacity = (bvh.width - 1) * bvh.depth + 2
+    assert f"i32[8,{capacity}]" in jaxpr and f"i32[8,1,{capacity}]" not in jaxpr
+    # One direction for every origin (an unbatched argument).
+    shared = jax.vmap(lambda oi: intersect(bvh, oi[None], d[0, :1], pool=16).t[0])(o[0])
+    single = intersect(bvh, o[0], jnp.broadcast_to(d[0, :1], (8, 3)), pool=16).t
+    np.testing.assert_array_equal(np.asarray(shared), np.asarray(single))
+    blocked = jax.vmap(lambda oi, di, ti: occluded(bvh, oi[None], di[None], ti[None], pool=16)[0])(
+        o.reshape(-1, 3), d.reshape(-1, 3), t_max.reshape(-1)
+    )
+    expected = occluded(bvh, o.reshape(-1, 3), d.reshape(-1, 3), t_max.reshape(-1), pool=16)
+    np.testing.assert_array_equal(np.asarray(blocked), np.asarray(expected))
+    # A batched BVH (two copies) falls back to batching the loop itself.
+    stacked = jax.tree.map(lambda x: jnp.stack([x, x]), bvh)
+    two = jax.vmap(lambda b: intersect(b, o[0], d[0], pool=16).t)(stacked)
+    np.testing.assert_array_equal(np.asarray(two), np.tile(np.asarray(batch.t[:8]), (2, 1)))
+
+
 def test_gradients_do_not_flow_through_visibility(scene):
     bvh = build_bvh(scene["vertices"], scene["faces"], width=4)
     o = jnp.zeros((8, 3))

@@ -68,7 +68,7 @@ import numpy as np
 from mcrender import warp
 from mcrender._typing import RGB, Array, Float, Scalar, Vec3
 from mcrender.bsdf.base import AbstractBSDF, _upper
-from mcrender.frame import safe_normalize, safe_sqrt, spherical_direction
+from mcrender.frame import dot, safe_normalize, safe_sqrt, spherical_direction
 from mcrender.warp import PiecewiseConstant2D
 
 __all__ = [
@@ -166,7 +166,7 @@ def half_diff_to_directions(
         ],
         axis=-1,
     )
-    wo = 2.0 * jnp.sum(wi * h, axis=-1, keepdims=True) * h - wi
+    wo = 2.0 * dot(wi, h)[..., None] * h - wi
     return wi, wo
 
 
@@ -223,7 +223,7 @@ def _square_to_hemisphere(p: Float[Array, "... 2"]) -> Float[Array, "... 3"]:
     Uniform points of the square become uniform directions (`dw = 2 pi dx dy`).
     """
     d = warp.square_to_uniform_disk_concentric(p)
-    r2 = jnp.sum(d * d, axis=-1, keepdims=True)
+    r2 = (d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])[..., None]
     return jnp.concatenate([d * safe_sqrt(2.0 - r2), 1.0 - r2], axis=-1)
 
 

@@ -35,6 +35,7 @@ from mcrender.bsdf.base import (
 )
 from mcrender.bsdf.mirror import mirror_direction
 from mcrender.bsdf.phong import _phong_mixture_pdf, _sample_phong_mixture
+from mcrender.frame import dot
 
 __all__ = ["ModifiedPhong"]
 
@@ -64,7 +65,7 @@ class ModifiedPhong(AbstractBSDF):
         lobe = (
             (self.exponent + 2.0)
             / (2.0 * jnp.pi)
-            * _cos_power(jnp.dot(wi, mirror_direction(wo)), self.exponent)
+            * _cos_power(dot(wi, mirror_direction(wo)), self.exponent)
         )
         return jnp.where(_upper(wi, wo), self.kd / jnp.pi + self.ks * lobe, 0.0)
 

@@ -40,7 +40,7 @@ from mcrender.bsdf.base import (
     _upper,
 )
 from mcrender.bsdf.mirror import mirror_direction
-from mcrender.frame import to_local, to_world
+from mcrender.frame import dot, to_local, to_world
 
 __all__ = ["Phong"]
 
@@ -93,7 +93,7 @@ class Phong(AbstractBSDF):
         lobe = (
             (self.exponent + 1.0)
             / (2.0 * jnp.pi)
-            * _cos_power(jnp.dot(mirror_direction(wi), wo), self.exponent)
+            * _cos_power(dot(mirror_direction(wi), wo), self.exponent)
         )
         return jnp.where(ok, self.kd / jnp.pi + self.ks * (lobe / cos_i), 0.0)
 

@@ -115,6 +115,12 @@ def _half_area(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     return e[..., 0] * e[..., 1] + e[..., 1] * e[..., 2] + e[..., 2] * e[..., 0]
 
 
+def _half_area_soa(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """`_half_area` of boxes stored coordinates first, `(3, ...)`."""
+    e = np.maximum(hi - lo, 0.0)
+    return e[0] * e[1] + e[1] * e[2] + e[2] * e[0]
+
+
 def _segment_ids(counts: np.ndarray) -> np.ndarray:
     return np.repeat(np.arange(counts.size), counts)
 
@@ -124,6 +130,68 @@ def _concat_ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
     seg = _segment_ids(counts)
     offsets = np.cumsum(counts) - counts
     return starts[seg] + (np.arange(counts.sum()) - offsets[seg])
+
+
+def _segmented_scan(op, values: np.ndarray, seg: np.ndarray, span: int, reverse: bool):
+    """Inclusive scan of `op` along the last axis within runs of equal `seg`.
+
+    Hillis-Steele doubling: `ceil(log2 span)` vector steps for runs of at most `span`.
+    """
+    out = values.copy()
+    shift = 1
+    while shift < min(span, seg.size):
+        same = seg[shift:] == seg[:-shift]
+        if reverse:
+            out[:, :-shift] = np.where(same, op(out[:, :-shift], out[:, shift:]), out[:, :-shift])
+        else:
+            out[:, shift:] = np.where(same, op(out[:, shift:], out[:, :-shift]), out[:, shift:])
+        shift *= 2
+    return out
+
+
+def _bin_sweep(seg, bins, ilo, ihi, num_bins, offsets, level_count):
+    """SAH sweep of one axis over the non-empty bins `(node, bin)` of a level.
+
+    Groups (non-empty bins) come in `(node, bin)` order. For group `g` of node `s`
+    the candidate split puts groups `<= g` left: cost `A_L N_L + A_R N_R` (`inf` for
+    the node's last group). Returns the groups' node, bin, cost and `N_L`.
+    """
+    key = seg * num_bins + bins
+    present = np.zeros(level_count.size * num_bins, bool)
+    present[key] = True
+    group_of_key = np.cumsum(present) - 1
+    g = group_of_key[key]
+    keys = np.nonzero(present)[0]
+    g_seg, g_bin = np.divmod(keys, num_bins)
+    size = keys.size
+    g_lo = np.full((3, size), np.inf)
+    g_hi = np.full((3, size), -np.inf)
+    for k in range(3):
+        np.minimum.at(g_lo[k], g, ilo[k])
+        np.maximum.at(g_hi[k], g, ihi[k])
+    n_left = np.cumsum(np.bincount(g, minlength=size)) - offsets[g_seg]
+    left_area = _half_area_soa(
+        _segmented_scan(np.minimum, g_lo, g_seg, num_bins, False),
+        _segmented_scan(np.maximum, g_hi, g_seg, num_bins, False),
+    )
+    right_lo = _segmented_scan(np.minimum, g_lo, g_seg, num_bins, True)
+    right_hi = _segmented_scan(np.maximum, g_hi, g_seg, num_bins, True)
+    has_next = np.zeros(size, bool)
+    has_next[:-1] = g_seg[1:] == g_seg[:-1]
+    right_area = np.zeros(size)
+    right_area[:-1] = _half_area_soa(right_lo[:, 1:], right_hi[:, 1:])
+    n_right = level_count[g_seg] - n_left
+    cost = np.where(has_next, left_area * n_left + right_area * n_right, np.inf)
+    return g_seg, g_bin, cost, n_left
+
+
+def _first_minimum(score: np.ndarray, g_seg: np.ndarray, m: int):
+    """Per node: the smallest `score` of its groups and the first group attaining it."""
+    first = np.searchsorted(g_seg, np.arange(m))
+    best = np.minimum.reduceat(score, first)
+    index = np.arange(score.size)
+    at_best = np.where(score == best[g_seg], index, score.size)
+    return best, np.minimum.reduceat(at_best, first)
 
 
 def _build_binary(tri_lo, tri_hi, num_bins, max_leaf, traversal_cost, split="sah"):
@@ -152,49 +220,30 @@ def _build_binary(tri_lo, tri_hi, num_bins, max_leaf, traversal_cost, split="sah
         extent = c_hi - c_lo
         scale = np.where(extent > 0, num_bins / np.where(extent > 0, extent, 1.0), 0.0)
         bins = np.clip(((c - c_lo[seg]) * scale[seg]).astype(np.int64), 0, num_bins - 1)
-        # Bin counts and boxes per (node, axis, bin).
-        flat = (seg[:, None] * 3 + np.arange(3)) * num_bins + bins  # (n, 3)
-        size = m * 3 * num_bins
-        bin_count = np.bincount(flat.ravel(), minlength=size).reshape(m, 3, num_bins)
-        bin_lo = np.full((3, size), np.inf)
-        bin_hi = np.full((3, size), -np.inf)
-        ilo, ihi = tri_lo[items], tri_hi[items]
+        ilo, ihi = tri_lo[items].T, tri_hi[items].T  # (3, n)
+        # Per axis: the best split among the non-empty bins of every node (an empty
+        # bin's boundary costs the same as the boundary after the last non-empty bin
+        # before it, which the first-minimum rule below picks anyway).
+        score = np.full((3, m), np.inf)
+        cost = np.full((3, m), np.inf)
+        split_bin = np.zeros((3, m), np.int64)
+        widest = np.argmax(extent, axis=1)
         for axis in range(3):
-            for k in range(3):
-                np.minimum.at(bin_lo[k], flat[:, axis], ilo[:, k])
-                np.maximum.at(bin_hi[k], flat[:, axis], ihi[:, k])
-        bin_lo = bin_lo.T.reshape(m, 3, num_bins, 3)
-        bin_hi = bin_hi.T.reshape(m, 3, num_bins, 3)
-        # Sweeps: left box of bins [0, i], right box of bins [i + 1, K).
-        left_area = _half_area(
-            np.minimum.accumulate(bin_lo, axis=2), np.maximum.accumulate(bin_hi, axis=2)
-        )[..., :-1]
-        right_area = _half_area(
-            np.minimum.accumulate(bin_lo[:, :, ::-1], axis=2)[:, :, ::-1],
-            np.maximum.accumulate(bin_hi[:, :, ::-1], axis=2)[:, :, ::-1],
-        )[..., 1:]
-        n_left = np.cumsum(bin_count, axis=2)[..., :-1]
-        n_right = level_count[:, None, None] - n_left
-        valid = (n_left > 0) & (n_right > 0)
-        cost = np.where(valid, left_area * n_left + right_area * n_right, np.inf)
-        if split == "median":  # the bin boundary nearest the median on the widest axis
-            widest = np.argmax(extent, axis=1)
-            imbalance = np.abs(n_left - level_count[:, None, None] / 2).astype(np.float64)
-            imbalance[np.arange(3)[None, :] != widest[:, None]] = np.inf
-            imbalance = np.where(valid, imbalance, np.inf)
-            choice = np.argmin(imbalance.reshape(m, -1), axis=1)
-            cost_of_choice = cost.reshape(m, -1)[np.arange(m), choice]
-            cost = np.full_like(cost, np.inf).reshape(m, -1)
-            cost[np.arange(m), choice] = np.where(
-                np.isfinite(imbalance.reshape(m, -1)[np.arange(m), choice]), cost_of_choice, np.inf
+            g_seg, g_bin, g_cost, g_left = _bin_sweep(
+                seg, bins[:, axis], ilo, ihi, num_bins, offsets, level_count
             )
-            cost = cost.reshape(m, 3, num_bins - 1)
-            leaf_only_when_small = True
-        else:
-            leaf_only_when_small = False
-        best = np.argmin(cost.reshape(m, -1), axis=1)
-        best_axis, best_bin = np.divmod(best, num_bins - 1)
-        best_cost = cost.reshape(m, -1)[np.arange(m), best]
+            if split == "median":  # the bin boundary nearest the median on the widest axis
+                g_score = np.abs(g_left - level_count[g_seg] / 2).astype(np.float64)
+                g_score = np.where(np.isfinite(g_cost) & (widest[g_seg] == axis), g_score, np.inf)
+            else:
+                g_score = g_cost
+            score[axis], pick = _first_minimum(g_score, g_seg, m)
+            cost[axis] = np.where(np.isfinite(score[axis]), g_cost[pick], np.inf)
+            split_bin[axis] = g_bin[pick]
+        best_axis = np.argmin(score, axis=0)  # first axis on ties
+        best_bin = split_bin[best_axis, np.arange(m)]
+        best_cost = cost[best_axis, np.arange(m)]
+        leaf_only_when_small = split == "median"
         node_area = _half_area(lo, hi)
         split_cost = traversal_cost + best_cost / np.where(node_area > 0, node_area, 1.0)
         has_split = np.isfinite(best_cost)

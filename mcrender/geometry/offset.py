@@ -4,6 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mcrender._typing import Array, Float
+from mcrender.frame import dot
 
 OFFSET_SCALE = 64 * float(np.finfo(np.float32).eps) / 2
 """`c` of `offset_ray_origin`: 64 units of float32 roundoff (`c = 2^-18 ≈ 3.8e-6`)."""
@@ -49,9 +50,10 @@ def offset_ray_origin(
     """
     n_inf = jnp.max(jnp.abs(n_geom), axis=-1, keepdims=True)
     n_dir = n_geom / jnp.where(n_inf > 0, n_inf, 1.0)
-    magnitude = jnp.maximum(jnp.sum(jnp.abs(p), axis=-1), scale)
+    a = jnp.abs(p)
+    magnitude = jnp.maximum(a[..., 0] + a[..., 1] + a[..., 2], scale)  # |p|_1, written out
     delta = OFFSET_SCALE * magnitude
-    side = jnp.where(jnp.sum(w * n_geom, axis=-1) < 0, -1.0, 1.0)
+    side = jnp.where(dot(w, n_geom) < 0, -1.0, 1.0)
     offset = (side * delta)[..., None] * n_dir
     moved = p + offset
     away = jnp.where(offset > 0, jnp.inf, jnp.where(offset < 0, -jnp.inf, moved))

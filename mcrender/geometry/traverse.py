@@ -17,10 +17,15 @@ field), and the slab results and triangle results are materialized through a
 `lax.cond` (see `_materialize`) because XLA otherwise recomputes them in each of
 their consumers.
 
+Under `vmap` (the integrators' per-sample kernels call `intersect` with one ray)
+a `custom_vmap` rule flattens the vmapped rays into one batch for the pool
+traversal; batching the loop itself ran about 13x slower (see `_with_batched_rule`).
+
 Visibility is not differentiable (no edge sampling): inputs and outputs pass
 through `lax.stop_gradient`.
 """
 
+import functools
 from typing import NamedTuple
 
 import equinox as eqx
@@ -314,6 +319,72 @@ def _as_rays(origins, directions):
     return origins, directions
 
 
+def _with_batched_rule(traced):
+    """A `custom_vmap` rule that traces a vmapped call as one larger batched call.
+
+    `traced(bvh, *ray_args)` takes `(n, ...)` ray arrays and returns `(n,)` arrays. Under
+    `vmap` with axis size `B` the ray arguments become `(B, n, ...)`; instead of
+    batching the traversal loop (every lane of a `while_loop` then runs until the
+    slowest ray of the whole batch is done, without refill, and every step's
+    conditionals turn into selects), the rays are flattened to `(B n, ...)` and traced
+    by the pool traversal, and the results reshaped to `(B, n)`. Nested `vmap`s
+    apply the rule once per level. A batched BVH falls back to vmapping the loop.
+    """
+
+    def rule(axis_size, in_batched, bvh, *rays):
+        if any(jax.tree.leaves(in_batched[0])):
+            in_axes = (jax.tree.map(lambda b: 0 if b else None, in_batched[0]),)
+            in_axes += tuple(0 if b else None for b in in_batched[1:])
+            out = jax.vmap(traced.fun, in_axes=in_axes)(bvh, *rays)
+            return out, jax.tree.map(lambda _: True, out)
+        n = rays[0].shape[1] if in_batched[1] else rays[0].shape[0]
+        flat = []
+        for ray, batched in zip(rays, in_batched[1:], strict=True):
+            if not batched:
+                ray = jnp.broadcast_to(ray, (axis_size, *ray.shape))
+            flat.append(ray.reshape(axis_size * n, *ray.shape[2:]))
+        out = traced(bvh, *flat)
+        out = jax.tree.map(lambda x: x.reshape(axis_size, n, *x.shape[1:]), out)
+        return out, jax.tree.map(lambda _: True, out)
+
+    traced.def_vmap(rule)
+    return traced
+
+
+@functools.cache
+def _closest_fn(pool: int, refill_every: int):
+    """`(bvh, origins, directions) -> (t, code, b1, b2)` with the batching rule."""
+
+    @jax.custom_batching.custom_vmap
+    def traced(bvh, origins, directions):
+        n = origins.shape[0]
+        return _trace(
+            bvh,
+            origins,
+            directions,
+            jnp.full(n, jnp.inf),
+            any_hit=False,
+            pool=pool,
+            refill_every=refill_every,
+        )
+
+    return _with_batched_rule(traced)
+
+
+@functools.cache
+def _any_fn(pool: int, refill_every: int):
+    """`(bvh, origins, directions, t_max) -> code` with the batching rule."""
+
+    @jax.custom_batching.custom_vmap
+    def traced(bvh, origins, directions, t_max):
+        _, code, _, _ = _trace(
+            bvh, origins, directions, t_max, any_hit=True, pool=pool, refill_every=refill_every
+        )
+        return code
+
+    return _with_batched_rule(traced)
+
+
 @eqx.filter_jit
 def intersect(
     bvh: BVH,
@@ -346,15 +417,7 @@ def intersect(
     if n == 0:
         z = jnp.zeros(0)
         return Hit(t=z, prim=jnp.zeros(0, jnp.int32), u=z, v=z)
-    t, code, b1, b2 = _trace(
-        bvh,
-        origins,
-        directions,
-        jnp.full(n, jnp.inf),
-        any_hit=False,
-        pool=pool,
-        refill_every=refill_every,
-    )
+    t, code, b1, b2 = _closest_fn(pool, refill_every)(bvh, origins, directions)
     missed = code < 0
     prim = jnp.where(missed, -1, bvh.prim_index[jnp.maximum(code, 0)])
     rot = bvh.tri_rot[jnp.maximum(code, 0)]
@@ -402,7 +465,5 @@ def occluded(
     t_max = jax.lax.stop_gradient(jnp.broadcast_to(jnp.asarray(t_max, jnp.float32), (n,)))
     if n == 0:
         return jnp.zeros(0, bool)
-    t, code, _, _ = _trace(
-        bvh, origins, directions, t_max, any_hit=True, pool=pool, refill_every=refill_every
-    )
+    code = _any_fn(pool, refill_every)(bvh, origins, directions, t_max)
     return code >= 0
