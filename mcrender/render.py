@@ -170,7 +170,18 @@ def _pixel_layout(num_pixels: int):
     padded = -(-num_pixels // len(devices)) * len(devices)
     pixels = np.minimum(np.arange(padded), num_pixels - 1).astype(np.uint32)
     mesh = Mesh(np.asarray(devices), ("pixels",))
-    return jax.device_put(pixels, NamedSharding(mesh, PartitionSpec("pixels")))
+    sharding = NamedSharding(mesh, PartitionSpec("pixels"))
+    # From a callback, so that under jax.distributed every process supplies its own shards.
+    return jax.make_array_from_callback(pixels.shape, sharding, lambda index: pixels[index])
+
+
+def _to_host(values: jax.Array) -> np.ndarray:
+    """The whole array on this host (gathered from every process under jax.distributed)."""
+    if values.is_fully_addressable:
+        return np.asarray(values)
+    from jax.experimental import multihost_utils
+
+    return np.asarray(multihost_utils.process_allgather(values, tiled=True))
 
 
 def _check(scene, integrator, spp, chunk_spp, pixel_filter):
@@ -217,7 +228,7 @@ def render_progressive(
         values = _render_chunk(
             scene, integrator, key, pixels, jnp.uint32(first), chunk, spp, pixel_filter
         )
-        values = np.asarray(values)[:num_pixels]
+        values = _to_host(values)[:num_pixels]
         compiling = _compile_seconds[0] - compiled_before  # JAX's own compile-time events
         compile_seconds += compiling
         seconds += time.perf_counter() - start - compiling
