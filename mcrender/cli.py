@@ -62,9 +62,15 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--resolution", type=_resolution, default=None, help="WxH (default 256x256)")
     r.add_argument("--max-depth", type=_positive, default=8, help="path: maximum depth (default 8)")
     r.add_argument(
-        "--roulette",
+        "--no-roulette",
         action="store_true",
-        help="path: Russian roulette after depth 3 (unbiased termination)",
+        help="path: no Russian roulette (by default paths of 3 or more segments play it)",
+    )
+    r.add_argument(
+        "--patch-resolution",
+        type=_positive,
+        default=5,
+        help="radiosity: patch edges per scene extent (default 5: ~2,000 patches in the box)",
     )
     r.add_argument("--seed", type=int, default=0, help="the jax.random key seed (default 0)")
     r.add_argument(
@@ -130,7 +136,7 @@ def _integrator(args, scene):
         return PathTracer(
             strategy=args.strategy or "mis",
             max_depth=args.max_depth,
-            rr="throughput" if args.roulette else None,
+            rr=None if args.no_roulette else "throughput",
         )
     if args.integrator == "ao":
         from mcrender.integrators.ao import AmbientOcclusion
@@ -140,9 +146,21 @@ def _integrator(args, scene):
         from mcrender.integrators.direct import DirectLighting
 
         return DirectLighting(strategy=args.strategy or "mis")
+    return _radiosity(scene, args)
+
+
+def _radiosity(scene, args):
+    """Mesh into patches, estimate form factors by hemisphere shooting, solve, display."""
+    import jax
+
     from mcrender.integrators import radiosity
 
-    return radiosity.integrator_for(scene)
+    lo, hi = scene.bounds()
+    patches = radiosity.mesh_scene(scene, max_edge=float(max(hi - lo)) / args.patch_resolution)
+    print(f"radiosity: {patches.num_patches} patches", file=sys.stderr)
+    F = radiosity.form_factors(patches, key=jax.random.key(args.seed), method="hemisphere")
+    solution = radiosity.solve(F, patches.albedo, patches.emission)
+    return radiosity.RadiosityIntegrator(patches, solution, interpolate=True)
 
 
 def cmd_render(args) -> int:
