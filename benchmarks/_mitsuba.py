@@ -1,0 +1,184 @@
+"""Build the same scene in Mitsuba 3 from an mcrender `Scene` (shared by the Mitsuba benchmarks).
+
+Mitsuba is a *benchmark* dependency only (not a package or test dependency). Install:
+
+    .venv/bin/pip install mitsuba                 # Mitsuba 3 (tested: 3.9.1, drjit 1.5.0)
+    apt-get install -y libllvm19                   # the LLVM JIT the llvm_* variants load
+    export DRJIT_LIBLLVM_PATH=/lib/x86_64-linux-gnu/libLLVM.so.19.1
+
+(`setup()` sets `DRJIT_LIBLLVM_PATH` to that file itself when it is unset and the file
+exists.) The variant is `llvm_ad_rgb`: linear RGB rendering on the CPU, vectorized and
+JIT-compiled by Dr.Jit/LLVM, the closest match to mcrender's linear-RGB, XLA-compiled CPU
+renderer.
+
+**How the conversion matches mcrender's conventions** (checked by
+`benchmarks/validate_mitsuba.py`):
+
+- *Geometry*: every material id becomes one `mi.Mesh` of its triangles (unshared
+  vertices, no vertex normals, so Mitsuba shades with the face normal, as mcrender does
+  for a flat mesh). The face winding is kept: both renderers define the front side as
+  `(p1 - p0) x (p2 - p0)`.
+- *Materials*: `Lambert(rho)` becomes `diffuse` with `reflectance` `rho`. Mitsuba's BSDFs
+  are one-sided (black from behind); mcrender's opaque BSDFs are two-sided (the frame is
+  flipped to the side of `wo`), so every BSDF is wrapped in Mitsuba's `twosided`.
+- *Emitters*: an emissive material gets an `area` emitter of the same radiance. Both are
+  one-sided, emitting on the front side only; Mitsuba's area emitter does not get the
+  `twosided` wrapper (only its BSDF does).
+- *Camera*: mcrender's `right = forward x up`; Mitsuba's `look_at` builds the local frame
+  `(cross(up, dir), up', dir)` and its perspective sensor maps film `+x` to local `-x`,
+  so film `+x` is `dir x up` in both: the same handedness, no mirror needed.
+  The field of view is vertical in mcrender, so `fov_axis = 'y'`. Film pixel `(i, j)`
+  covers `[i, i + 1) x [j, j + 1)` (y down) in both; the `box` reconstruction filter
+  makes every sample land in its own pixel, as mcrender's box pixel filter does.
+- *Output*: `hdrfilm` with `pixel_format = 'rgb'`; `mi.render` returns linear RGB, the
+  quantity mcrender's `RenderResult.image` holds (no sRGB curve on either side).
+- *Depth*: Mitsuba's `path` `max_depth` counts path segments (1: only emitters seen
+  directly, 2: plus direct lighting); `rr_depth` is the number of bounces after which
+  Russian roulette starts (`rr_depth > max_depth` disables it). The caller maps
+  mcrender's convention onto these (see `validate_mitsuba.py`).
+"""
+
+import os
+import time
+
+import numpy as np
+
+LLVM_PATH = "/lib/x86_64-linux-gnu/libLLVM.so.19.1"
+VARIANT = "llvm_ad_rgb"
+
+__all__ = ["LLVM_PATH", "VARIANT", "render", "setup", "to_mitsuba"]
+
+
+def setup(variant: str = VARIANT):
+    """Import Mitsuba with `variant` set, pointing Dr.Jit at Debian's libLLVM 19 if needed.
+
+    **Returns:** the `mitsuba` module. Raises `ImportError` with the install commands.
+    """
+    if "DRJIT_LIBLLVM_PATH" not in os.environ and os.path.exists(LLVM_PATH):
+        os.environ["DRJIT_LIBLLVM_PATH"] = LLVM_PATH
+    try:
+        import mitsuba as mi
+    except ImportError as err:
+        raise ImportError(
+            "This benchmark needs Mitsuba 3: `.venv/bin/pip install mitsuba`, "
+            "`apt-get install -y libllvm19`, "
+            f"`export DRJIT_LIBLLVM_PATH={LLVM_PATH}`."
+        ) from err
+    mi.set_variant(variant)
+    return mi
+
+
+def _bsdf_dict(bsdf) -> dict:
+    """The Mitsuba BSDF dict of an mcrender BSDF (Lambert only), wrapped two-sided."""
+    from mcrender.bsdf import Lambert
+
+    if not isinstance(bsdf, Lambert):
+        raise NotImplementedError(
+            f"benchmarks/_mitsuba.py converts Lambert BSDFs only, got {type(bsdf).__name__}."
+        )
+    rho = [float(x) for x in np.asarray(bsdf.albedo, np.float64).reshape(3)]
+    diffuse = {"type": "diffuse", "reflectance": {"type": "rgb", "value": rho}}
+    return {"type": "twosided", "material": diffuse}
+
+
+def _mesh(mi, name: str, vertices: np.ndarray, faces: np.ndarray, props):
+    """An `mi.Mesh` from `(V, 3)` float vertices and `(F, 3)` faces, with `props` attached."""
+    mesh = mi.Mesh(name, vertices.shape[0], faces.shape[0], props=props)
+    params = mi.traverse(mesh)
+    params["vertex_positions"] = mi.Float(vertices.astype(np.float32).ravel())
+    params["faces"] = mi.UInt32(faces.astype(np.uint32).ravel())
+    params.update()
+    return mesh
+
+
+def _material_meshes(mi, scene) -> dict:
+    """One Mitsuba mesh per material id, with its two-sided BSDF and (if any) area emitter."""
+    v = np.asarray(scene.vertices, np.float64)
+    f = np.asarray(scene.faces, np.int64)
+    ids = np.asarray(scene.material_ids)
+    emission = np.asarray(scene.emission, np.float64)
+    shapes = {}
+    for k, bsdf in enumerate(scene.materials.bsdfs):
+        tris = f[ids == k]
+        if tris.size == 0:
+            continue
+        props = mi.Properties()
+        props["bsdf"] = mi.load_dict(_bsdf_dict(bsdf))
+        if np.any(emission[k] > 0):
+            rgb = [float(x) for x in emission[k]]
+            props["emitter"] = mi.load_dict(
+                {"type": "area", "radiance": {"type": "rgb", "value": rgb}}
+            )
+        verts = v[tris.reshape(-1)]  # unshared vertices: flat shading per face
+        faces = np.arange(verts.shape[0]).reshape(-1, 3)
+        name = f"{k}_{scene.materials.names[k]}"
+        shapes[name] = _mesh(mi, name, verts, faces, props)
+    return shapes
+
+
+def _sensor_dict(mi, camera, spp: int) -> dict:
+    """A `perspective` sensor matching an mcrender pinhole `Camera` (vertical fov)."""
+    if float(camera.aperture_radius) != 0.0:
+        raise NotImplementedError("benchmarks/_mitsuba.py converts pinhole cameras only.")
+    eye = np.asarray(camera.eye, np.float64)
+    forward = np.asarray(camera.forward, np.float64)
+    up = np.asarray(camera.up, np.float64)
+    width, height = camera.resolution
+    fov = float(np.degrees(2.0 * np.arctan(float(camera.tan_half_fov))))
+    return {
+        "type": "perspective",
+        "fov": fov,
+        "fov_axis": "y",
+        "to_world": mi.ScalarTransform4f().look_at(
+            origin=eye.tolist(), target=(eye + forward).tolist(), up=up.tolist()
+        ),
+        "film": {
+            "type": "hdrfilm",
+            "width": width,
+            "height": height,
+            "rfilter": {"type": "box"},
+            "pixel_format": "rgb",
+        },
+        "sampler": {"type": "independent", "sample_count": spp},
+    }
+
+
+def to_mitsuba(scene, *, max_depth: int, rr_depth: int, spp: int = 16, mi=None):
+    """The mcrender `scene` as a Mitsuba scene with a `path` integrator.
+
+    **Arguments:**
+
+    - `scene`: an mcrender `Scene` of Lambert materials, area lights and a pinhole camera.
+    - `max_depth`: Mitsuba's `max_depth` (path segments; 1 = emitters seen directly).
+    - `rr_depth`: Mitsuba's `rr_depth` (bounces before Russian roulette starts).
+    - `spp`: the sensor's default sample count (`render` passes its own).
+    - `mi`: the Mitsuba module (default: `setup()`).
+
+    **Returns:** the loaded `mi.Scene`.
+    """
+    mi = setup() if mi is None else mi
+    if scene.emitters.point is not None or scene.emitters.sky is not None:
+        raise NotImplementedError("benchmarks/_mitsuba.py converts area lights only.")
+    desc = {
+        "type": "scene",
+        "integrator": {"type": "path", "max_depth": max_depth, "rr_depth": rr_depth},
+        "sensor": _sensor_dict(mi, scene.camera, spp),
+    }
+    desc.update(_material_meshes(mi, scene))
+    return mi.load_dict(desc)
+
+
+def render(mi_scene, *, spp: int, seed: int = 0, mi=None) -> tuple[np.ndarray, float]:
+    """Render with Mitsuba: `(linear RGB (H, W, 3) float64, wall seconds)`.
+
+    The time includes Dr.Jit's kernel compilation on a cache miss (the first render of a
+    scene shape); `dr.sync_thread()` makes the measurement wait for the result.
+    """
+    mi = setup() if mi is None else mi
+    import drjit as dr
+
+    start = time.perf_counter()
+    image = mi.render(mi_scene, spp=spp, seed=seed)
+    out = np.array(image, dtype=np.float64)
+    dr.sync_thread()
+    return out, time.perf_counter() - start
