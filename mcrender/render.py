@@ -6,10 +6,12 @@ Each pixel `p` of the image is the Monte Carlo estimate
 
 with camera rays `r_{p,s}` drawn through the pixel: the film position from the
 pixel filter (box: uniform over the pixel; tent: a tent of radius one pixel
-around its center), jittered on a √N × √N grid when N is a square; the lens
+around its center), jittered on a √N × √N grid when N is a square (the strata
+visited in a shuffled order, see `Strata`); the lens
 point uniform on the aperture (thin lens) and the time uniform over the shutter
 (motion blur). The estimate of the *filtered* image `∫ w(x - c_p) L(x) dx` is
-unbiased for either filter, because the film position is drawn from `w` itself.
+unbiased for either filter, because the film position is drawn from `w` itself,
+and stays unbiased after any number of samples (`Strata`).
 
 Work is laid out as (pixels × a chunk of samples): one jitted function per
 scene shape and chunk size evaluates a chunk (a last, shorter chunk compiles
@@ -36,9 +38,10 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from mcrender import rng
+from mcrender._typing import Array, UInt32
 from mcrender.integrators.base import AbstractIntegrator, Sampler
 
-__all__ = ["RenderResult", "render", "render_progressive", "film_position", "tent"]
+__all__ = ["RenderResult", "Strata", "film_position", "render", "render_progressive", "tent"]
 
 FILTERS = ("box", "tent")
 
@@ -90,40 +93,68 @@ def tent(u):
     return jnp.where(u < 0.5, jnp.sqrt(2.0 * u) - 1.0, 1.0 - jnp.sqrt(2.0 - 2.0 * u))
 
 
-def film_position(u, sample, spp: int, pixel_filter: str):
-    """The offset in the pixel, `[0, 1)²` for the box filter, of camera sample `sample`.
+class Strata(eqx.Module):
+    """The jitter grid of a render: `n × n` strata visited in a shuffled order.
 
-    When `spp = n²`, sample `s` is jittered in stratum `(s mod n, s div n)` of
-    an `n × n` grid; then the filter's warp is applied.
+    Sample `s` of a pixel goes to stratum `(b + a s) mod n²`, with `b` a random
+    offset per pixel and `a` coprime to `n²` (near `0.618 n²`, so consecutive
+    samples land far apart). Over all `n²` samples every stratum is used once;
+    and since `b` is uniform, *each* sample is uniform over the pixel on its own,
+    so the image after any number of samples (a progressive snapshot) is
+    unbiased too. Traced integers: renders at different spp share compiled code.
     """
-    n = math.isqrt(spp)
-    if n * n == spp and n > 1:
-        stratum = jnp.stack([sample % n, sample // n]).astype(jnp.float32)
-        u = (stratum + u) / n
+
+    n: UInt32[Array, ""]
+    step: UInt32[Array, ""]
+
+    @staticmethod
+    def for_spp(spp: int) -> "Strata":
+        """`n = √spp` when spp is a square (else 1: no stratification) and the step `a`."""
+        n = math.isqrt(spp)
+        n = n if n * n == spp else 1
+        count = n * n
+        step = max(1, round(0.6180339887 * count))
+        while math.gcd(step, count) != 1:
+            step += 1
+        return Strata(n=jnp.uint32(n), step=jnp.uint32(step % count if count > 1 else 0))
+
+
+def film_position(u, sample, offset, strata: Strata, pixel_filter: str):
+    """The position in the pixel (`[0, 1)²` for the box filter) of camera sample `sample`.
+
+    `u` jitters the sample inside its stratum `(offset + a·sample) mod n²` (see
+    `Strata`); then the filter's warp is applied.
+    """
+    count = strata.n * strata.n
+    stratum = (offset + strata.step * sample) % count
+    cell = jnp.stack([stratum % strata.n, stratum // strata.n]).astype(jnp.float32)
+    u = (cell + u) / strata.n.astype(jnp.float32)
     if pixel_filter == "box":
         return u
     return 0.5 + tent(u)
 
 
-def _camera_sample(scene, integrator, key, pixel, sample, spp, pixel_filter):
+def _camera_sample(scene, integrator, key, pixel, sample, strata, pixel_filter):
     width, _ = scene.camera.resolution
     sampler = Sampler(key=key, pixel=pixel, sample=sample)
-    offset = film_position(sampler.uniforms("film", 2), sample, spp, pixel_filter)
+    offset = rng.uniform(rng.stream(key, "strata"), pixel, 1)[0]
+    offset = (offset * (strata.n * strata.n).astype(jnp.float32)).astype(jnp.uint32)
+    u = film_position(sampler.uniforms("film", 2), sample, offset, strata, pixel_filter)
     xy = jnp.stack([(pixel % width).astype(jnp.float32), (pixel // width).astype(jnp.float32)])
     origin, direction, t = scene.camera.generate_ray(
-        xy + offset, sampler.uniforms("lens", 2), sampler.uniforms("time", 1)[0]
+        xy + u, sampler.uniforms("lens", 2), sampler.uniforms("time", 1)[0]
     )
     value, _ = integrator.radiance(scene, origin, direction, t, sampler)
     return value
 
 
 @eqx.filter_jit
-def _render_chunk(scene, integrator, key, pixels, first_sample, chunk: int, spp: int, filt: str):
+def _render_chunk(scene, integrator, key, pixels, first_sample, chunk: int, strata, filt: str):
     """The camera-sample values `(pixels, chunk, 3)` of samples `first_sample + [0, chunk)`."""
     samples = first_sample + jnp.arange(chunk, dtype=jnp.uint32)
 
     def per_pixel(pixel):
-        return jax.vmap(lambda s: _camera_sample(scene, integrator, key, pixel, s, spp, filt))(
+        return jax.vmap(lambda s: _camera_sample(scene, integrator, key, pixel, s, strata, filt))(
             samples
         )
 
@@ -221,12 +252,13 @@ def render_progressive(
         chunk_spp = max(1, min(spp, max_rays_per_chunk // num_pixels))
     pixels = _pixel_layout(num_pixels)
     acc = _Accumulator(num_pixels)
+    strata = Strata.for_spp(spp)
     compile_seconds = seconds = 0.0
     for first in range(0, spp, chunk_spp):
         chunk = min(chunk_spp, spp - first)
         start, compiled_before = time.perf_counter(), _compile_seconds[0]
         values = _render_chunk(
-            scene, integrator, key, pixels, jnp.uint32(first), chunk, spp, pixel_filter
+            scene, integrator, key, pixels, jnp.uint32(first), chunk, strata, pixel_filter
         )
         values = _to_host(values)[:num_pixels]
         compiling = _compile_seconds[0] - compiled_before  # JAX's own compile-time events

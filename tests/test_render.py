@@ -17,7 +17,7 @@ import pytest
 from mcrender import scenes
 from mcrender.frame import dot
 from mcrender.integrators.base import AbstractIntegrator
-from mcrender.render import film_position, render, render_progressive, tent
+from mcrender.render import Strata, film_position, render, render_progressive, tent
 
 
 class _EyeLight(AbstractIntegrator):
@@ -106,11 +106,35 @@ def test_tent_filter_warp_and_stratified_film_positions():
     # The tent's CDF at x: F(x) = (1 + x)²/2 for x < 0, so F(-0.5) = 1/8.
     assert np.mean(x < -0.5) == pytest.approx(1 / 8, abs=1e-4)
     assert x.min() >= -1 and x.max() <= 1
-    positions = jax.vmap(lambda s: film_position(jnp.full(2, 0.5), s, 16, "box"))(
-        jnp.arange(16, dtype=jnp.uint32)
-    )
-    cells = {tuple(c) for c in np.floor(np.asarray(positions) * 4).astype(int)}
-    assert len(cells) == 16  # one sample per stratum of the 4x4 grid
+    strata = Strata.for_spp(16)
+    for offset in (0, 5):
+        positions = jax.vmap(
+            lambda s, o=offset: film_position(jnp.full(2, 0.5), s, jnp.uint32(o), strata, "box")
+        )(jnp.arange(16, dtype=jnp.uint32))
+        cells = np.floor(np.asarray(positions) * 4).astype(int)
+        assert len({tuple(c) for c in cells}) == 16  # one sample per stratum of the 4x4 grid
+        # Consecutive samples are not in the same row (the order is shuffled).
+        assert len({c[1] for c in cells[:4]}) > 1
+    assert int(Strata.for_spp(15).n) == 1  # not a square: no stratification
+
+
+def test_progressive_snapshots_are_unbiased(box):
+    """After 4 of 16 samples each pixel's film positions are still uniform over the pixel.
+
+    The radiance is the ray's vertical film coordinate. Visiting the strata row by row
+    would put the first 4 samples in the top row of the 4x4 grid and fail this."""
+
+    class FilmY(AbstractIntegrator):
+        def radiance(self, scene, origin, direction, time, sampler):
+            return dot(direction, scene.camera.up) * jnp.ones(3), {}
+
+    first = next(render_progressive(box, FilmY(), spp=16, key=jax.random.key(0), chunk_spp=4))
+    whole = render(box, FilmY(), spp=16, key=jax.random.key(0))
+    # Each pixel's mean direction component after 4 samples vs after all 16: the difference
+    # is zero-mean noise if and only if the first 4 samples are unbiased.
+    diff = (first.image - whole.image)[..., 0]
+    scale = np.sqrt(first.variance[..., 0] / 4).mean()
+    assert abs(diff.mean()) < 4.5 * scale / np.sqrt(diff.size)
 
 
 def test_bad_arguments_raise_clear_errors(box):
