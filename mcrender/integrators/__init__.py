@@ -1,5 +1,28 @@
-"""Estimators of light transport, each in a file named after its technique."""
+"""Estimators of light transport, each in a file named after its technique.
 
+- `ao`: ambient occlusion (uniform sphere, uniform hemisphere, cosine);
+- `direct`: direct illumination (light, BSDF, cosine sampling and MIS), `mis` the heuristics;
+- `path`: path tracing (implicit, explicit, MIS; maximum depth and Russian roulette);
+- `radiosity`: patches, Monte Carlo form factors, the linear solves.
+"""
+
+from mcrender.integrators import ao, direct, mis, path, radiosity
+from mcrender.integrators.ao import AmbientOcclusion
 from mcrender.integrators.base import AbstractIntegrator, Sampler
+from mcrender.integrators.direct import DirectLighting
+from mcrender.integrators.path import PathTracer
+from mcrender.integrators.radiosity import RadiosityIntegrator
 
-__all__ = ["AbstractIntegrator", "Sampler"]
+__all__ = [
+    "AbstractIntegrator",
+    "AmbientOcclusion",
+    "DirectLighting",
+    "PathTracer",
+    "RadiosityIntegrator",
+    "Sampler",
+    "ao",
+    "direct",
+    "mis",
+    "path",
+    "radiosity",
+]

@@ -1,0 +1,386 @@
+r"""Unidirectional path tracing: implicit, explicit (next-event estimation) and MIS.
+
+**The rendering equation.** The radiance leaving a surface point `x` towards `ω_o` is
+
+    L(x, ω_o) = L_e(x, ω_o) + ∫_{S²} f(x, ω_i, ω_o) L(r(x, ω_i), -ω_i) |cos θ_i| dω_i,
+
+`r(x, ω)` the closest surface point along the ray (a ray that escapes sees
+`L_sky`). Written `L = L_e + T L`, its solution is the Neumann series
+`L = Σ_{k≥1} T^{k-1} L_e`, where the term `T^{k-1} L_e` collects the paths of
+exactly `k` *segments* `x_0 → x_1 → … → x_k` from the camera `x_0` to an emitter
+point `x_k`.
+
+**The estimator.** One camera sample follows one random path. The direction `ω_j`
+leaving vertex `x_j` is drawn from the BSDF with density `p_b(ω_j)` (solid angle),
+and the throughput of the first `k` segments is
+
+    β_1 = 1,    β_{j+1} = β_j f(x_j, ω_j, ω_o) |cos θ_j| / p_b(ω_j).
+
+The path tracer returns
+
+    L̂ = Σ_k β_k w_b(x_k) L_e(x_k → x_{k-1})                     (emitters hit by the path)
+      + Σ_j β_j w_l(y_j) f(x_j) |cos θ| L_e(y_j) V(x_j, y_j) / p_l(y_j)     (NEE at x_j)
+
+where `y_j` is a light point drawn by `scene.sample_li` at `x_j` (solid-angle density
+`p_l`, the light-selection probability included) and `V = scene.visible(...)` its
+visibility. A path of `k + 1` segments ending on an emitter can be found two ways
+(BSDF sampling reaching `x_{k+1}`, or NEE at `x_k`); it is counted once in
+expectation when `w_b + w_l = 1` on it (`w = 0` where a technique cannot sample):
+
+- `strategy="implicit"`: `w_b = 1`, no NEE (`w_l = 0`).
+- `strategy="explicit"`: `w_l = 1`; `w_b = 0`, except `w_b = 1` for the camera ray's
+  hit and after a delta bounce, where NEE cannot sample.
+- `strategy="mis"` (pbrt-v4's `PathIntegrator`): the power heuristic
+  `w_l = p_l² / (p_l² + p_b²)` for NEE (1 for a delta light) and
+  `w_b = p_b² / (p_b² + p_l²)` for an emitter hit by BSDF sampling, with
+  `p_l = scene.pdf_li(x_{k-1}, x_k)` the density with which NEE at the previous
+  vertex reaches it (for an escaped ray: the sky's); `w_b = 1` for the camera ray's
+  hit and after a delta bounce.
+
+**Delta BSDFs** (mirror, smooth glass) have no density: no NEE is done at a delta
+vertex and the next hit's emission is counted with `w_b = 1`, so caustic paths (a
+light seen in a mirror or through glass) are found by BSDF sampling. Every strategy
+is **unbiased** for the depth-limited series below; they differ in variance.
+
+**Depth convention (Mitsuba's).** `max_depth = D` is the largest number of path
+segments: `D = 1` shows the directly visible emitters only, `D = 2` adds direct
+lighting, and the estimate's expectation is the truncated series
+`Σ_{k=1}^{D} T^{k-1} L_e` (NEE at `x_j` makes paths of `j + 1` segments, so it runs
+at `j ≤ D - 1`). In a closed furnace of albedo `ρ` and emission `L_e` that is
+`L_e Σ_{k=0}^{D-1} ρ^k`. Truncation is **biased**: it drops the tail
+`Σ_{k>D} T^{k-1} L_e`, at most `ρ_max^D max(L_e) / (1 - ρ_max)` with `ρ_max < 1` the
+largest albedo.
+
+**Russian roulette** (`rr`) makes long paths affordable without that bias: a path
+of `k ≥ rr_depth` segments continues with probability `q` and its throughput is
+divided by `q` (`E[β'] = q β/q + (1 - q) 0 = β`: unbiased), with
+
+- `rr="throughput"`: `q = min(max_c(β_{k+1} η), 0.95)`, `η` the product of the
+  `η_rel²` of the refractions so far: it undoes glass's radiance scaling `1/η_rel²`,
+  so that paths inside glass are not killed more often (pbrt's `etaScale`);
+- `rr="albedo"`: `q = min(max_c ρ(x_k, ω_o), 0.95)`, the BSDF's `directional_albedo`.
+
+`max_depth=None` (roulette required) estimates the whole series, up to the loop's
+bound `depth_bound = B` (default 64): the bounded loop truncates at `B` segments, a
+bias of the tail above, `≤ ρ_max^B max(L_e) / (1 - ρ_max)` (`0.8^64 ≈ 6e-7`
+relative; the furnace tests check the truncated sum exactly).
+
+**Vectorization.** The kernel traces *one* camera sample; `mcrender.render` vmaps
+it. The segments are traced by a `lax.fori_loop` of fixed length (reverse-mode
+differentiable), every path running every iteration with an `active` mask;
+terminated paths (and unused shadow rays) trace "parked" rays outside the scene's
+bounding box, which the traversal rejects at the root (this halves the cost of the
+iterations after most paths have ended). Random numbers come from
+`sampler.uniforms(purpose, n, bounce)`, purposes `"light"` (3 uniforms), `"bsdf"`
+(3) and `"roulette"` (1), `bounce = k - 1` at vertex `x_k`.
+"""
+
+import dataclasses
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from mcrender._typing import RGB, Array, Bool, Float, Int, Scalar, Vec3
+from mcrender.frame import dot, to_local
+from mcrender.integrators.base import AbstractIntegrator, Sampler
+from mcrender.integrators.mis import power_heuristic
+
+__all__ = ["RR_MODES", "STRATEGIES", "PathTracer"]
+
+STRATEGIES = ("implicit", "explicit", "mis")
+"""How emission is found: BSDF sampling only, next-event estimation, or both with MIS."""
+
+RR_MODES = (None, "throughput", "albedo")
+"""Russian roulette: off, survival from the path throughput, or from the BSDF's albedo."""
+
+_MAX_SURVIVAL = 0.95
+"""The largest roulette survival probability (Mitsuba's cap): paths always may end."""
+
+
+class _Path(NamedTuple):
+    """The state of one path between two vertices (the `fori_loop` carry).
+
+    `origin`, `direction`: the ray to trace next; `beta`: its throughput `β`;
+    `radiance`: the estimate so far; `active`: the path continues; `after_delta`:
+    the ray left the camera or a delta vertex (its emitter hit has `w_b = 1`);
+    `pdf_bsdf`: the density `p_b` of the ray's direction; `prev_point`: where it left
+    from (for `pdf_li`); `eta_scale`: the product of `η_rel²` of the refractions;
+    `depth`: surface vertices found; `escaped`: the path left the scene.
+    """
+
+    origin: Vec3
+    direction: Vec3
+    beta: RGB
+    radiance: RGB
+    active: Bool[Array, ""]
+    after_delta: Bool[Array, ""]
+    pdf_bsdf: Scalar
+    prev_point: Vec3
+    eta_scale: Scalar
+    depth: Int[Array, ""]
+    escaped: Bool[Array, ""]
+
+
+def _safe_div(a: Float[Array, "..."], b: Float[Array, "..."]) -> Float[Array, "..."]:
+    """`a / b` where `b > 0`, else 0, with finite gradients (double `where`)."""
+    ok = b > 0
+    return jnp.where(ok, a / jnp.where(ok, b, 1.0), 0.0)
+
+
+def _max_component(c: RGB) -> Scalar:
+    """`max(c_r, c_g, c_b)`, written out (no reduction over the xyz axis)."""
+    return jnp.maximum(jnp.maximum(c[0], c[1]), c[2])
+
+
+class PathTracer(AbstractIntegrator):
+    r"""The path tracer of the module docstring: one path per camera sample.
+
+    **Fields** (all static):
+
+    - `strategy`: `"mis"` (default; NEE and BSDF sampling, power heuristic),
+      `"explicit"` (NEE, emitters hit by BSDF sampling ignored except at the camera
+      ray's hit and after delta bounces) or `"implicit"` (BSDF sampling only).
+    - `max_depth`: the largest number of path segments `D` (Mitsuba's convention:
+      1 = emitters seen directly, 2 = direct lighting), or `None` for no limit but the
+      loop's `depth_bound` (requires Russian roulette). Default 8. A finite depth
+      biases the estimate low by the dropped tail of the series.
+    - `rr`: Russian roulette, `None` (default), `"throughput"` or `"albedo"`.
+    - `rr_depth`: roulette decides on extending paths of `k ≥ rr_depth` segments
+      (default 3).
+    - `depth_bound`: the loop length when `max_depth=None` (default 64).
+
+    !!! note "Why no roulette by default"
+        Under `vmap` every path runs all `num_segments` iterations of the loop, and a
+        terminated path (tracing parked rays) costs nearly as much as a live one:
+        on the Cornell box at 64 x 64, MIS runs 103k paths/s with `max_depth=8`, 16k
+        with `max_depth=None` and roulette, 14k with `max_depth=64` and none.
+        Roulette thus saves little time at a fixed `max_depth` and adds variance;
+        its use here is `max_depth=None`, the unbiased estimate of the whole series,
+        at the price of `depth_bound` iterations per path.
+
+    The aux dict holds `depth` (the number of surface vertices the path found) and
+    `escaped` (whether its last ray left the scene).
+    """
+
+    strategy: str = eqx.field(static=True, default="mis")
+    max_depth: int | None = eqx.field(static=True, default=8)
+    rr: str | None = eqx.field(static=True, default=None)
+    rr_depth: int = eqx.field(static=True, default=3)
+    depth_bound: int = eqx.field(static=True, default=64)
+
+    def __check_init__(self):
+        if self.strategy not in STRATEGIES:
+            raise ValueError(
+                f"`strategy` must be one of {', '.join(repr(s) for s in STRATEGIES)}, got "
+                f"{self.strategy!r}."
+            )
+        if self.rr not in RR_MODES:
+            raise ValueError(
+                f"`rr` (Russian roulette) must be None, 'throughput' or 'albedo', got {self.rr!r}."
+            )
+        for name in ("rr_depth", "depth_bound"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"`{name}` must be a positive int, got {value!r}.")
+        if self.max_depth is None:
+            if self.rr is None:
+                raise ValueError(
+                    "`max_depth=None` (no depth limit) needs Russian roulette to end paths "
+                    "without bias: pass `rr='throughput'` or `rr='albedo'`, or a finite "
+                    "`max_depth`."
+                )
+        elif (
+            not isinstance(self.max_depth, int)
+            or isinstance(self.max_depth, bool)
+            or self.max_depth < 1
+        ):
+            raise ValueError(
+                f"`max_depth` (the largest number of path segments) must be a positive int "
+                f"or None, got {self.max_depth!r}."
+            )
+
+    @property
+    def num_segments(self) -> int:
+        """The loop length: `max_depth`, or `depth_bound` without a depth limit."""
+        return self.depth_bound if self.max_depth is None else self.max_depth
+
+    def radiance(
+        self, scene, origin: Vec3, direction: Vec3, time: Scalar, sampler: Sampler
+    ) -> tuple[RGB, dict]:
+        """One sample `L̂` of the radiance arriving along the camera ray (module docstring).
+
+        **Arguments:**
+
+        - `scene`: a `Scene`.
+        - `origin`, `direction`: the camera ray (unit direction).
+        - `time`: the ray's time.
+        - `sampler`: the camera sample's random numbers.
+
+        **Returns:**
+
+        `(rgb, {"depth": int32, "escaped": bool})`.
+        """
+        origin = jnp.asarray(origin, jnp.float32)
+        direction = jnp.asarray(direction, jnp.float32)
+        zero = jnp.zeros((), jnp.float32)
+        park = _parking_ray(scene)
+        path = _Path(
+            origin=origin,
+            direction=direction,
+            beta=jnp.ones(3, jnp.float32),
+            radiance=jnp.zeros(3, jnp.float32),
+            active=jnp.array(True),
+            after_delta=jnp.array(True),
+            pdf_bsdf=zero,
+            prev_point=origin,
+            eta_scale=jnp.ones((), jnp.float32),
+            depth=jnp.zeros((), jnp.int32),
+            escaped=jnp.array(False),
+        )
+
+        def step(i, p):
+            si = scene.intersect(p.origin, p.direction, time)
+            return self._vertex(scene, sampler, park, i, p, si)
+
+        path = jax.lax.fori_loop(0, self.num_segments, step, path)
+        return path.radiance, {"depth": path.depth, "escaped": path.escaped}
+
+    # ----- one vertex of the path ----------------------------------------------------
+
+    def _vertex(self, scene, sampler, park, i, path: _Path, si) -> _Path:
+        """At the hit `x_k` of segment `k = i + 1`: emission, NEE, and the next ray."""
+        hit = si.hit
+        emitted = jnp.where(hit, si.emission, scene.sky_le(path.direction))
+        w_b = self._emission_weight(scene, path, si)
+        radiance = path.radiance + jnp.where(path.active, w_b, 0.0) * path.beta * emitted
+        escaped = path.escaped | (path.active & ~hit)
+        active = path.active & hit
+        depth = path.depth + active.astype(jnp.int32)
+
+        delta = scene.bsdf_is_delta(si)
+        extend = active & (i + 1 < self.num_segments)  # a segment k + 1 is allowed
+        if self.strategy != "implicit":
+            nee = self._next_event(scene, sampler, park, i, si, extend & ~delta)
+            radiance = radiance + path.beta * nee
+
+        wi, weight, pdf = scene.bsdf_sample(si, sampler.uniforms("bsdf", 3, i))
+        beta = path.beta * weight
+        extend = extend & (pdf > 0) & (_max_component(beta) > 0)
+        eta_scale = path.eta_scale
+        if self.rr is not None:
+            if self.rr == "throughput":
+                eta_scale = eta_scale * _refraction_eta2(scene, si, wi)
+            q = self._survival(scene, si, beta * eta_scale)
+            roulette = (i + 1 >= self.rr_depth) & extend
+            survive = sampler.uniforms("roulette", 1, i)[0] < q
+            extend = extend & (survive | ~roulette)
+            beta = jnp.where(roulette, _safe_div(beta, q), beta)
+
+        return path._replace(
+            origin=jnp.where(extend, si.spawn_ray(wi), park[0]),
+            direction=jnp.where(extend, wi, park[1]),
+            beta=jnp.where(extend, beta, 0.0),
+            radiance=radiance,
+            active=extend,
+            after_delta=delta,
+            pdf_bsdf=pdf,
+            prev_point=si.position,
+            eta_scale=eta_scale,
+            depth=depth,
+            escaped=escaped,
+        )
+
+    def _emission_weight(self, scene, path: _Path, si) -> Scalar:
+        """`w_b` of the emission the ray finds (1 after the camera or a delta bounce)."""
+        one = jnp.ones((), jnp.float32)
+        if self.strategy == "implicit":
+            return one
+        if self.strategy == "explicit":
+            return jnp.where(path.after_delta, one, 0.0)
+        pdf_light = scene.pdf_li(path.prev_point, si)
+        w = power_heuristic(1, path.pdf_bsdf, 1, pdf_light)
+        return jnp.where(path.after_delta, one, w)
+
+    def _next_event(self, scene, sampler, park, i, si, enabled) -> RGB:
+        """NEE at `x_k`: `w_l f |cos θ| L_e V / p_l` for one light sample (0 if disabled)."""
+        light = scene.sample_li(sampler.uniforms("light", 3, i), si.position)
+        wi = light.direction
+        n = scene.shading_frame_normal(si)
+        f = scene.bsdf_eval(si, wi)
+        cos = jnp.abs(dot(n, wi))
+        if self.strategy == "mis":
+            w_l = power_heuristic(1, light.pdf, 1, scene.bsdf_pdf(si, wi))
+            w_l = jnp.where(light.is_delta, 1.0, w_l)
+        else:
+            w_l = jnp.ones((), jnp.float32)
+        contribution = f * (cos * w_l * _safe_div(1.0, light.pdf)) * light.radiance
+        useful = enabled & (light.pdf > 0) & (_max_component(contribution) > 0)
+        visible = scene.visible(*_park_shadow_ray(si, light, useful, park))
+        return jnp.where(useful & visible, contribution, 0.0)
+
+    def _survival(self, scene, si, rr_beta: RGB) -> Scalar:
+        """The roulette survival probability `q` at `x_k` (module docstring)."""
+        if self.rr == "throughput":
+            value = _max_component(rr_beta)
+        else:
+            n = scene.shading_frame_normal(si)
+            wo = to_local(si.wo, n)
+            albedo = scene.materials.dispatch(si.material_id, lambda b: b.directional_albedo(wo))
+            value = _max_component(albedo)
+        return jnp.minimum(value, _MAX_SURVIVAL)
+
+
+# ----------------------------------------------------------------------------------
+# Helpers
+# ----------------------------------------------------------------------------------
+
+
+def _parking_ray(scene) -> tuple[Vec3, Vec3]:
+    """A ray that cannot hit the static scene: from beyond its bounding box, going away.
+
+    Its origin is one unit past the box's largest corner in every coordinate and its
+    direction is `(1, 1, 1) / √3`, so every point of it lies outside the box and the
+    traversal ends at the root. Terminated paths trace it (their results are masked).
+    """
+    corner = jnp.max(jax.lax.stop_gradient(scene.vertices), axis=0) + 1.0
+    direction = jnp.full(3, 1.0 / jnp.sqrt(3.0), jnp.float32)
+    return corner, direction
+
+
+def _park_shadow_ray(si, light, useful, park):
+    """`(si, light)` for `scene.visible`, moved outside the scene where NEE is unused.
+
+    Unused shadow rays (terminated paths, delta vertices, failed light samples) become
+    a segment beyond the bounding box, which the traversal rejects at the root; their
+    result is masked either way.
+    """
+    origin, direction = park
+    si = dataclasses.replace(
+        si,
+        position=jnp.where(useful, si.position, origin),
+        offset_scale=jnp.where(useful, si.offset_scale, 0.0),
+    )
+    light = dataclasses.replace(
+        light,
+        point=jnp.where(useful, light.point, origin + direction),
+        direction=jnp.where(useful, light.direction, direction),
+        distance=jnp.where(useful, light.distance, 1.0),
+    )
+    return si, light
+
+
+def _refraction_eta2(scene, si, wi: Vec3) -> Scalar:
+    """`η_rel²` if `wi` refracts through the hit's dielectric, else 1.
+
+    `η_rel = η` entering the side the shading normal points away from, `1/η` leaving
+    it (`mcrender.bsdf.Dielectric`'s convention); BSDFs without an `eta` field count 1.
+    """
+    eta = scene.materials.dispatch(
+        si.material_id, lambda b: jnp.asarray(getattr(b, "eta", 1.0), jnp.float32)
+    )
+    cos_o = dot(si.wo, si.shading_normal)
+    transmitted = cos_o * dot(wi, si.shading_normal) < 0
+    eta_rel = jnp.where(cos_o >= 0, eta, _safe_div(1.0, eta))
+    return jnp.where(transmitted, eta_rel * eta_rel, 1.0)
