@@ -62,9 +62,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--resolution", type=_resolution, default=None, help="WxH (default 256x256)")
     r.add_argument("--max-depth", type=_positive, default=8, help="path: maximum depth (default 8)")
     r.add_argument(
-        "--no-roulette",
+        "--roulette",
         action="store_true",
-        help="path: no Russian roulette (by default paths of 3 or more segments play it)",
+        help="path: Russian roulette from 3 segments on (unbiased; at a fixed --max-depth it "
+        "adds variance without saving time in a vectorized tracer, so it is off by default)",
     )
     r.add_argument(
         "--patch-resolution",
@@ -136,7 +137,7 @@ def _integrator(args, scene):
         return PathTracer(
             strategy=args.strategy or "mis",
             max_depth=args.max_depth,
-            rr=None if args.no_roulette else "throughput",
+            rr="throughput" if args.roulette else None,
         )
     if args.integrator == "ao":
         from mcrender.integrators.ao import AmbientOcclusion
