@@ -35,7 +35,6 @@ over every pixel. The reference is independent (another key), so
 import sys
 
 import jax
-import jax.numpy as jnp
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.ticker import NullFormatter, NullLocator
@@ -74,20 +73,6 @@ def depth_configs(quick: bool) -> dict[str, PathTracer]:
     return {f"mis, D={d}": PathTracer(strategy="mis", max_depth=d, rr=None) for d in depths}
 
 
-def light_mask(scene) -> np.ndarray:
-    """`(H, W)` True for pixels whose footprint cannot contain the light (one pixel margin)."""
-    corners = np.asarray(scenes.CORNELL_BOX_DATA_MM["light"][0]) * 1e-3
-    xy = np.array(
-        [np.asarray(scene.camera.project(jnp.asarray(c, jnp.float32))[0]) for c in corners]
-    )
-    width, height = scene.camera.resolution
-    lo = np.maximum(np.floor(xy.min(axis=0)).astype(int) - 1, 0)
-    hi = np.ceil(xy.max(axis=0)).astype(int) + 1
-    mask = np.ones((height, width), bool)
-    mask[lo[1] : hi[1], lo[0] : hi[0]] = False
-    return mask
-
-
 def progressive(scene, integrator, key, spp: int, record) -> tuple[list[dict], object]:
     """Render `spp` samples in chunks; snapshot the image at every spp in `record`."""
     snapshots = []
@@ -119,7 +104,7 @@ def main(argv=None):
     spp = settings["spp"]
     scene = scenes.cornell_box(resolution=settings["resolution"])
     key = jax.random.key(args.seed)
-    mask = light_mask(scene)
+    mask = scenes.cornell_light_free_pixels(scene.camera)
     record = [s for s in (2**k for k in range(2, 20)) if s <= spp]
 
     ref_image, ref_variance = reference_image(scene, key, spp, settings["reference_renders"])

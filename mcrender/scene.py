@@ -679,20 +679,30 @@ class Scene(eqx.Module):
             blocked = blocked | geometry.occluded(mm.bvh, moved, d, t_max)
         return blocked.reshape(batch)
 
-    def visible(self, si: SurfaceInteraction, light: LightSample) -> Bool[Array, "*batch"]:
-        """Whether the light sample is unoccluded from the hit (a shadow ray; jittable).
+    @staticmethod
+    def shadow_ray(
+        si: SurfaceInteraction, light: LightSample
+    ) -> tuple[Float[Array, "*batch 3"], Float[Array, "*batch 3"], Float[Array, "*batch"]]:
+        """The shadow segment `(origin, direction, t_max)` from a hit to a light sample.
 
         pbrt's `SpawnRayTo`: both ends are offset off their surfaces (the hit with
         `si.spawn_ray`, the light point along its normal towards the hit), and the
-        segment `o + t (target - o)`, `0 < t < 1 - 1e-4`, is tested. Offsetting only the
-        origin would shift the ray parallel to itself and let it hit the light's own
-        plane before the segment's end. For the sky the ray is `o + t w`, `t < inf`.
+        segment `o + t (target - o)`, `0 < t < 1 - 1e-4`, is the one to test. Offsetting
+        only the origin would shift the ray parallel to itself and let it hit the light's
+        own plane before the segment's end. For the sky the ray is `o + t w`, `t < inf`.
+        The light is visible iff nothing lies on the segment (any hit, or a closest hit
+        at `t >= t_max`).
         """
         origin = si.spawn_ray(light.direction)
         target = geometry.offset_ray_origin(light.point, light.normal, -light.direction)
         to_sky = jnp.isinf(light.distance)
         direction = jnp.where(to_sky[..., None], light.direction, target - origin)
         t_max = jnp.where(to_sky, jnp.inf, 1.0 - _SHADOW_EPSILON)
+        return origin, direction, t_max
+
+    def visible(self, si: SurfaceInteraction, light: LightSample) -> Bool[Array, "*batch"]:
+        """Whether the light sample is unoccluded from the hit (`shadow_ray`, any hit)."""
+        origin, direction, t_max = self.shadow_ray(si, light)
         return ~self.occluded(origin, direction, t_max, si.time)
 
     # ----- materials at a hit (one sample; vmap over a batch) -------------------------

@@ -55,6 +55,7 @@ __all__ = [
     "CORNELL_LIGHT_RADIANCE",
     "ao_scene",
     "cornell_box",
+    "cornell_light_free_pixels",
     "furnace_box",
     "large_mesh",
 ]
@@ -190,6 +191,23 @@ def cornell_box(
         resolution=resolution,
     )
     return Scene.from_meshes(meshes, camera=camera, name="cornell_box()")
+
+
+def cornell_light_free_pixels(camera: Camera) -> np.ndarray:
+    """`(H, W)` True for the pixels whose footprint cannot contain the Cornell light.
+
+    The light quad's corners are projected through `camera`, and the enclosing pixel
+    rectangle, grown by one pixel, is excluded: error studies leave out the pixels that
+    see the emitter directly, whose noise is the same for every estimator.
+    """
+    corners = np.asarray(CORNELL_BOX_DATA_MM["light"][0]) * 1e-3
+    xy = np.array([np.asarray(camera.project(np.asarray(c, np.float32))[0]) for c in corners])
+    width, height = camera.resolution
+    lo = np.maximum(np.floor(xy.min(axis=0)).astype(int) - 1, 0)
+    hi = np.ceil(xy.max(axis=0)).astype(int) + 1
+    mask = np.ones((height, width), bool)
+    mask[lo[1] : hi[1], lo[0] : hi[0]] = False
+    return mask
 
 
 def _box(lo, hi, *, bottom: bool = True) -> tuple[np.ndarray, np.ndarray]:

@@ -287,27 +287,13 @@ def test_strategies_agree_on_the_cornell_box(cornell_renders):
     assert np.all(np.abs(z) < _z_threshold(1e-3, z.size)), z
 
 
-def _off_light_pixels(scene) -> np.ndarray:
-    """Pixels whose footprint cannot contain the directly visible light (1 pixel margin)."""
-    corners = np.asarray(scenes.CORNELL_BOX_DATA_MM["light"][0]) * 1e-3
-    xy = np.array(
-        [np.asarray(scene.camera.project(jnp.asarray(c, jnp.float32))[0]) for c in corners]
-    )
-    width, height = scene.camera.resolution
-    lo = np.maximum(np.floor(xy.min(axis=0)).astype(int) - 1, 0)
-    hi = np.ceil(xy.max(axis=0)).astype(int) + 1
-    mask = np.ones((height, width), bool)
-    mask[lo[1] : hi[1], lo[0] : hi[0]] = False
-    return mask
-
-
 def test_mis_has_much_lower_variance_than_implicit(cornell, cornell_renders):
     # Off the directly visible light (whose pixels' variance, the film jitter across its
     # edge, is the same for every strategy), the pooled per-sample variance of implicit
     # path tracing is ~100x that of MIS on this small light (measured at 32 and 64 spp,
     # several keys: 100..190). The margin 10x is safe against the noise of the variance
     # estimates themselves.
-    mask = _off_light_pixels(cornell)
+    mask = scenes.cornell_light_free_pixels(cornell.camera)
     assert mask.sum() > 200
     var_implicit = cornell_renders["implicit"].variance[mask].sum(axis=0)
     var_mis = cornell_renders["mis"].variance[mask].sum(axis=0)

@@ -77,9 +77,7 @@ import jax.numpy as jnp
 from mcrender import rng, warp
 from mcrender._typing import RGB, Array, Bool, Float, PRNGKey, Scalar, Vec3
 from mcrender.bsdf.base import AbstractBSDF
-from mcrender.emitters import LightSample
 from mcrender.frame import dot, to_local, to_world
-from mcrender.geometry import offset_ray_origin
 from mcrender.integrators.base import AbstractIntegrator, Sampler
 from mcrender.integrators.mis import balance_heuristic, power_heuristic
 from mcrender.scene import SurfaceInteraction
@@ -99,9 +97,6 @@ HEURISTICS = ("balance", "power")
 """The MIS heuristics (used by the `"mis"` strategy)."""
 
 _HEURISTIC_FNS: dict[str, Callable] = {"balance": balance_heuristic, "power": power_heuristic}
-
-_SHADOW_EPSILON = 1e-4
-"""Shadow segments stop at `1 - 1e-4` of their length, as in `Scene.visible`."""
 
 
 def _check_strategy(strategy: str, heuristic: str) -> None:
@@ -195,21 +190,6 @@ def _safe_divide(x, y):
     return jnp.where(ok, x / jnp.where(ok, y, 1.0), 0.0)
 
 
-def _shadow_ray(si: SurfaceInteraction, light: LightSample) -> tuple[Vec3, Vec3, Scalar]:
-    """`(origin, direction, t_max)` of the shadow segment from `si` to a light sample.
-
-    The segment of `Scene.visible` (pbrt's `SpawnRayTo`): both ends offset off their
-    surfaces, `o + t (target - o)` for `0 < t < 1 - 1e-4`; for the sky `o + t w`,
-    `t < inf`. The light point is visible iff the closest hit along it has `t >= t_max`.
-    """
-    origin = si.spawn_ray(light.direction)
-    target = offset_ray_origin(light.point, light.normal, -light.direction)
-    to_sky = jnp.isinf(light.distance)
-    direction = jnp.where(to_sky, light.direction, target - origin)
-    t_max = jnp.where(to_sky, jnp.inf, 1.0 - _SHADOW_EPSILON)
-    return origin, direction, t_max
-
-
 def _detached_bsdf_samples(shading: _ShadingPoint, u: Float[Array, "k 3"]):
     """BSDF samples `(w_i, f |cos θ_i| / p, p)` whose direction and pdf carry no gradient.
 
@@ -262,7 +242,7 @@ def _techniques(
     rays: list[tuple[Array, Array]] = []
     if "light" in needed:
         lights = jax.vmap(lambda u: scene.sample_li(u, position))(u_light)
-        origins, directions, t_max = jax.vmap(lambda ls: _shadow_ray(si, ls))(lights)
+        origins, directions, t_max = jax.vmap(lambda ls: scene.shadow_ray(si, ls))(lights)
         rays.append((origins, directions))
     if "bsdf" in needed:
         wi_b, weight_b, pdf_b = _detached_bsdf_samples(shading, u_bsdf)

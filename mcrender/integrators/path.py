@@ -75,7 +75,6 @@ iterations after most paths have ended). Random numbers come from
 (3) and `"roulette"` (1), `bounce = k - 1` at vertex `x_k`.
 """
 
-import dataclasses
 from typing import NamedTuple
 
 import equinox as eqx
@@ -317,7 +316,12 @@ class PathTracer(AbstractIntegrator):
             w_l = jnp.ones((), jnp.float32)
         contribution = f * (cos * w_l * _safe_div(1.0, light.pdf)) * light.radiance
         useful = enabled & (light.pdf > 0) & (_max_component(contribution) > 0)
-        visible = scene.visible(*_park_shadow_ray(si, light, useful, park))
+        origin, direction, t_max = scene.shadow_ray(si, light)
+        # Unused shadow rays (terminated paths, delta vertices, failed light samples) are
+        # parked beyond the bounding box, where the traversal rejects them at the root.
+        origin = jnp.where(useful, origin, park[0])
+        direction = jnp.where(useful, direction, park[1])
+        visible = ~scene.occluded(origin, direction, jnp.where(useful, t_max, 1.0), si.time)
         return jnp.where(useful & visible, contribution, 0.0)
 
     def _survival(self, scene, si, rr_beta: RGB) -> Scalar:
@@ -347,28 +351,6 @@ def _parking_ray(scene) -> tuple[Vec3, Vec3]:
     corner = jnp.max(jax.lax.stop_gradient(scene.vertices), axis=0) + 1.0
     direction = jnp.full(3, 1.0 / jnp.sqrt(3.0), jnp.float32)
     return corner, direction
-
-
-def _park_shadow_ray(si, light, useful, park):
-    """`(si, light)` for `scene.visible`, moved outside the scene where NEE is unused.
-
-    Unused shadow rays (terminated paths, delta vertices, failed light samples) become
-    a segment beyond the bounding box, which the traversal rejects at the root; their
-    result is masked either way.
-    """
-    origin, direction = park
-    si = dataclasses.replace(
-        si,
-        position=jnp.where(useful, si.position, origin),
-        offset_scale=jnp.where(useful, si.offset_scale, 0.0),
-    )
-    light = dataclasses.replace(
-        light,
-        point=jnp.where(useful, light.point, origin + direction),
-        direction=jnp.where(useful, light.direction, direction),
-        distance=jnp.where(useful, light.distance, 1.0),
-    )
-    return si, light
 
 
 def _refraction_eta2(scene, si, wi: Vec3) -> Scalar:
