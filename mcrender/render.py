@@ -148,8 +148,7 @@ def _camera_sample(scene, integrator, key, pixel, sample, strata, pixel_filter):
     return value
 
 
-@eqx.filter_jit
-def _render_chunk(scene, integrator, key, pixels, first_sample, chunk: int, strata, filt: str):
+def _chunk_values(scene, integrator, key, pixels, first_sample, chunk: int, strata, filt: str):
     """The camera-sample values `(pixels, chunk, 3)` of samples `first_sample + [0, chunk)`."""
     samples = first_sample + jnp.arange(chunk, dtype=jnp.uint32)
 
@@ -159,6 +158,9 @@ def _render_chunk(scene, integrator, key, pixels, first_sample, chunk: int, stra
         )
 
     return jax.vmap(per_pixel)(pixels)
+
+
+_render_chunk = eqx.filter_jit(_chunk_values)
 
 
 class _Accumulator:
@@ -304,7 +306,28 @@ def render(
     **Returns:**
 
     A `RenderResult` (image, per-pixel variance, non-finite counts, timings).
+
+    **Differentiable.** Called with a traced scene or key (inside `jax.grad`,
+    `jax.jvp`, `jax.jit`, ...), `render` runs as one traceable function and returns a
+    `RenderResult` of jax arrays (zero timings; no progress bar, callback or warning):
+    the image is then differentiable with respect to the scene's material parameters
+    and emitter radiances, e.g.
+
+        jax.grad(lambda a: loss(render(scene_with_albedo(a), integrator, spp=16,
+                                       key=key).image))(a)
+
+    Visibility is not differentiated (no edge sampling): the gradient is that of the
+    image with every path's geometry held fixed, which is exact for parameters that do
+    not move geometry (materials, emission). Memory: reverse mode keeps one chunk of
+    `chunk_spp` samples per pixel at a time (`PathTracer(adjoint="replay")` also makes
+    it independent of the path depth).
     """
+    if _is_traced(scene, key):
+        _check(scene, integrator, spp, chunk_spp, pixel_filter)
+        width, height = scene.camera.resolution
+        if chunk_spp is None:
+            chunk_spp = max(1, min(spp, max_rays_per_chunk // (width * height)))
+        return _render_traced(scene, integrator, spp, key, min(chunk_spp, spp), pixel_filter)
     rng.seed_words(key)  # a clear error for a bad key before any tracing
     result = None
     width, height = scene.camera.resolution
@@ -332,6 +355,58 @@ def render(
             stacklevel=2,
         )
     return result
+
+
+def _is_traced(*trees) -> bool:
+    """Whether any leaf is a tracer (the call is inside `jax.grad`, `jax.jit`, ...)."""
+    return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(trees))
+
+
+def _render_traced(scene, integrator, spp: int, key, chunk_spp: int, filt: str) -> RenderResult:
+    r"""`render` as one traceable function: differentiable, jittable, no host work.
+
+    The same estimate `I_p = (1/N) Σ_s L(r_{p,s})` as the host loop, with float32 sums
+    (equal up to summation rounding). Chunks of `chunk_spp` samples run in a `lax.scan`
+    whose body is `jax.checkpoint`-ed, so reverse mode keeps one chunk's intermediate
+    values at a time (it recomputes each chunk's forward pass during the backward
+    pass). Samples past `spp` in the last chunk are masked out; non-finite samples
+    count 0 and are counted in `nonfinite` (no warning can be raised under a trace).
+    """
+    width, height = scene.camera.resolution
+    num_pixels = width * height
+    pixels = jnp.arange(num_pixels, dtype=jnp.uint32)
+    strata = Strata.for_spp(spp)
+    offsets = jnp.arange(0, spp, chunk_spp, dtype=jnp.uint32)
+
+    def add_chunk(sums, first):
+        values = _chunk_values(scene, integrator, key, pixels, first, chunk_spp, strata, filt)
+        in_range = (first + jnp.arange(chunk_spp, dtype=jnp.uint32)) < spp
+        finite = jnp.all(jnp.isfinite(values), axis=-1)
+        values = jnp.where((finite & in_range)[..., None], values, 0.0)
+        total, total_sq, bad = sums
+        return (
+            total + jnp.sum(values, axis=1),
+            total_sq + jnp.sum(values * values, axis=1),
+            bad + jnp.sum(~finite & in_range, axis=1),
+        ), None
+
+    zeros = jnp.zeros((num_pixels, 3), jnp.float32)
+    sums = (zeros, zeros, jnp.zeros(num_pixels, jnp.int32))
+    if offsets.shape[0] == 1:
+        sums, _ = add_chunk(sums, offsets[0])
+    else:
+        sums, _ = jax.lax.scan(jax.checkpoint(add_chunk), sums, offsets)
+    total, total_sq, bad = sums
+    mean = total / spp
+    variance = jnp.maximum(total_sq - spp * mean * mean, 0.0) / max(spp - 1, 1)
+    return RenderResult(
+        image=mean.reshape(height, width, 3),
+        variance=variance.reshape(height, width, 3),
+        nonfinite=bad.reshape(height, width),
+        spp=spp,
+        seconds=0.0,
+        compile_seconds=0.0,
+    )
 
 
 def _print_progress(result: RenderResult, spp: int, num_pixels: int) -> None:

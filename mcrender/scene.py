@@ -136,22 +136,39 @@ class SurfaceInteraction(eqx.Module):
 
 
 class MaterialTable(eqx.Module):
-    """The BSDF of every material id, with per-sample dispatch on a traced id.
+    r"""The BSDF of every material id, with per-sample dispatch on a traced id.
 
     `bsdfs[k]` is the BSDF of material `k` (each a differentiable pytree; replace one
     with `eqx.tree_at(lambda s: s.materials.bsdfs[k], scene, new)`). The methods take
     a traced int32 `material_id` (clipped to `[0, K)`) and work in the local shading
     frame (normal `+z`, both directions pointing away), for one sample.
 
+    **Differentiable sampling.** Directions are drawn, and pdfs evaluated, with the
+    parameters *detached* (`stop_gradient`), and the sample's weight is recomputed from
+    `eval`: for `ω ~ p_{θ0}` the estimator `f_θ(ω) |cos θ_i| / p_{θ0}(ω)` has the
+    expectation `∫ f_θ |cos θ_i| dω` for every `θ`, so its derivative at `θ = θ0` is an
+    unbiased estimate of the integral's derivative, and the path's geometry (hence its
+    visibility) does not move with `θ`. Differentiating through the sampler instead (a
+    moved direction, the lobe choice `u < p_s(θ)`) is biased (1.46x on a glossy
+    plate, `tests/test_direct.py`). Delta BSDFs (`eval` = 0) keep the sampler's weight;
+    their directions do not depend on the parameters that scale them.
+
+    `sampling` (default: `bsdfs` itself) are the BSDFs that draw the directions and give
+    the pdfs. `Scene.with_frozen_sampling()` fixes them at the current parameters, so a
+    finite difference in `bsdfs` with the same key changes only the evaluated `f`: the
+    function whose derivative the gradient is (gradient checks use it).
+
     **Fields:**
 
     - `bsdfs`: tuple of `AbstractBSDF`.
+    - `sampling`: tuple of `AbstractBSDF` (same structures) or `None`.
     - `names`: tuple of material names (static).
     - `two_sided`: per material, whether shading flips the frame to the side of `wo`
       (static; `False` for dielectrics).
     """
 
     bsdfs: tuple[AbstractBSDF, ...]
+    sampling: tuple[AbstractBSDF, ...] | None
     names: tuple[str, ...] = eqx.field(static=True)
     two_sided: tuple[bool, ...] = eqx.field(static=True)
 
@@ -160,10 +177,16 @@ class MaterialTable(eqx.Module):
         bsdfs: Sequence[AbstractBSDF],
         names: Sequence[str] | None = None,
         two_sided: Sequence[bool] | None = None,
+        sampling: Sequence[AbstractBSDF] | None = None,
     ):
-        """**Arguments:** `bsdfs`; optional `names` and `two_sided` flags (one per BSDF)."""
+        """**Arguments:** `bsdfs`; optional `names`, `two_sided` flags and `sampling` BSDFs."""
         bsdfs = tuple(bsdfs)
         self.bsdfs = bsdfs
+        self.sampling = None if sampling is None else tuple(sampling)
+        if self.sampling is not None and [type(b) for b in self.sampling] != [
+            type(b) for b in bsdfs
+        ]:
+            raise ValueError("`sampling` must hold one BSDF of the same type per material.")
         self.names = (
             tuple(names) if names is not None else tuple(f"material_{k}" for k in range(len(bsdfs)))
         )
@@ -175,6 +198,14 @@ class MaterialTable(eqx.Module):
 
     def __len__(self) -> int:
         return len(self.bsdfs)
+
+    def frozen(self) -> "MaterialTable":
+        """The table with `sampling` fixed at the current BSDFs (detached)."""
+        return dataclasses.replace(self, sampling=jax.lax.stop_gradient(self.bsdfs))
+
+    def _samplers(self) -> tuple[AbstractBSDF, ...]:
+        """The detached BSDFs that sample directions and give pdfs."""
+        return jax.lax.stop_gradient(self.bsdfs if self.sampling is None else self.sampling)
 
     def dispatch(self, material_id: Int[Array, ""], fn: Callable[[AbstractBSDF], Any]) -> Any:
         """`fn(bsdf of material_id)` for a traced id: grouped gather, then `lax.switch`.
@@ -192,32 +223,22 @@ class MaterialTable(eqx.Module):
 
         `fn`'s output for the material's BSDF.
         """
-        mid = jnp.clip(jnp.asarray(material_id, jnp.int32), 0, len(self.bsdfs) - 1)
-        groups = _structure_groups(self.bsdfs)
-        group_of = np.zeros(len(self.bsdfs), np.int32)
-        row_of = np.zeros(len(self.bsdfs), np.int32)
-        for g, members in enumerate(groups):
-            group_of[members] = g
-            row_of[members] = np.arange(len(members))
-        row = jnp.asarray(row_of)[mid]
-        branches = [_group_branch(fn, self.bsdfs, members, row) for members in groups]
-        if len(branches) == 1:
-            return branches[0]()
-        return jax.lax.switch(jnp.asarray(group_of)[mid], branches)
+        return _dispatch(self.bsdfs, material_id, fn)
 
     def eval(self, material_id: Int[Array, ""], wi: Vec3, wo: Vec3) -> RGB:
         """`f(wi, wo)` of the material's BSDF, without the cosine (local frame)."""
         return self.dispatch(material_id, lambda b: b.eval(wi, wo))
 
     def pdf(self, material_id: Int[Array, ""], wi: Vec3, wo: Vec3) -> Scalar:
-        """The solid-angle density of the material's `sample` producing `wi`."""
-        return self.dispatch(material_id, lambda b: b.pdf(wi, wo))
+        """The solid-angle density of the material's `sample` producing `wi` (detached)."""
+        return _dispatch(self._samplers(), material_id, lambda b: b.pdf(wi, wo))
 
     def sample(
         self, material_id: Int[Array, ""], u: Float[Array, "3"], wo: Vec3
     ) -> tuple[Vec3, RGB, Scalar]:
-        """`(wi, weight = f cos / pdf, pdf)` from the material's BSDF (local frame)."""
-        return self.dispatch(material_id, lambda b: b.sample(u, wo))
+        """`(wi, weight = f cos / pdf, pdf)` (local frame), differentiable as described above."""
+        pairs = tuple(zip(self.bsdfs, self._samplers(), strict=True))
+        return _dispatch(pairs, material_id, lambda pair: _detached_sample(*pair, u, wo))
 
     def is_delta(self, material_id: Int[Array, ""]) -> Bool[Array, ""]:
         """Whether the material's BSDF is a Dirac delta (mirror, smooth glass)."""
@@ -230,7 +251,34 @@ class MaterialTable(eqx.Module):
         return flags[jnp.clip(material_id, 0, len(self.bsdfs) - 1)]
 
 
-def _structure_key(bsdf: AbstractBSDF) -> tuple:
+def _detached_sample(bsdf: AbstractBSDF, sampler: AbstractBSDF, u, wo: Vec3):
+    """`(wi, f_θ(wi) cos θ_i / p(wi), p(wi))` with `wi ~ sampler` and `p` detached."""
+    wi, weight, pdf = sampler.sample(u, wo)
+    if type(bsdf).is_delta:
+        _, weight, _ = bsdf.sample(u, wo)  # the same direction; the weight carries θ
+        return wi, weight, pdf
+    ok = pdf > 0
+    weight = bsdf.eval(wi, wo) * jnp.where(ok, jnp.abs(wi[2]) / jnp.where(ok, pdf, 1.0), 0.0)
+    return wi, weight, pdf
+
+
+def _dispatch(items: Sequence[Any], material_id: Int[Array, ""], fn: Callable) -> Any:
+    """`fn(items[material_id])` for a traced id (`MaterialTable.dispatch`)."""
+    mid = jnp.clip(jnp.asarray(material_id, jnp.int32), 0, len(items) - 1)
+    groups = _structure_groups(items)
+    group_of = np.zeros(len(items), np.int32)
+    row_of = np.zeros(len(items), np.int32)
+    for g, members in enumerate(groups):
+        group_of[members] = g
+        row_of[members] = np.arange(len(members))
+    row = jnp.asarray(row_of)[mid]
+    branches = [_group_branch(fn, items, members, row) for members in groups]
+    if len(branches) == 1:
+        return branches[0]()
+    return jax.lax.switch(jnp.asarray(group_of)[mid], branches)
+
+
+def _structure_key(bsdf: Any) -> tuple:
     """What must agree for BSDFs to be stacked: treedef, array shapes/dtypes, other leaves."""
     leaves, treedef = jax.tree.flatten(bsdf)
     signature = []
@@ -246,7 +294,7 @@ def _structure_key(bsdf: AbstractBSDF) -> tuple:
     return (treedef, tuple(signature))
 
 
-def _structure_groups(bsdfs: Sequence[AbstractBSDF]) -> list[list[int]]:
+def _structure_groups(bsdfs: Sequence[Any]) -> list[list[int]]:
     """Material ids grouped by `_structure_key`, in order of first appearance."""
     groups: dict[tuple, list[int]] = {}
     for k, bsdf in enumerate(bsdfs):
@@ -523,6 +571,18 @@ class Scene(eqx.Module):
         )
         emitters = dataclasses.replace(self.emitters, area=area).rebuild_selection()
         return dataclasses.replace(self, emitters=emitters)
+
+    def with_frozen_sampling(self) -> "Scene":
+        """The scene with its BSDF sampling fixed at the current parameters (`MaterialTable`).
+
+        Changing a material of the returned scene then changes only the evaluated BSDF
+        values, not the sampled directions or pdfs: with a fixed key, the render is a
+        smooth function of the material parameters whose derivative is exactly the
+        gradient `jax.grad` returns (visibility does not move). Central differences of
+        it check gradients to float rounding. (Light selection is fixed already: its
+        probabilities are arrays of the scene, rebuilt only by `with_emission`.)
+        """
+        return dataclasses.replace(self, materials=self.materials.frozen())
 
     def validate_for_rendering(self) -> "Scene":
         """Raise `SceneError` unless the scene can be rendered: it has a light and a camera.

@@ -43,7 +43,7 @@ import math
 
 import numpy as np
 
-from mcrender.bsdf import Lambert
+from mcrender.bsdf import AbstractBSDF, Lambert
 from mcrender.camera import Camera
 from mcrender.emitters import ConstantSky
 from mcrender.geometry.meshes import geodesic_sphere, make_displaced_sphere
@@ -145,16 +145,23 @@ def cornell_box(
     resolution: tuple[int, int] = (256, 256),
     *,
     light_radiance=CORNELL_LIGHT_RADIANCE,
+    short_block: AbstractBSDF | None = None,
+    tall_block: AbstractBSDF | None = None,
 ) -> Scene:
     """The Cornell box from the published measured data, in metres (module docstring).
 
-    Materials: 0 white (floor, ceiling, back wall, blocks), 1 red (left wall),
-    2 green (right wall), 3 the light (black Lambert, emitting `light_radiance`).
+    Materials, in order of first appearance (`scene.materials.names` holds the name of
+    the first mesh using each): 0 `"floor"` white (floor, ceiling, back wall, blocks),
+    1 `"right_wall"` green, 2 `"left_wall"` red, then `"short_block"` and
+    `"tall_block"` where given their own BSDF, then `"light"` (black Lambert, emitting
+    `light_radiance`). Look ids up by name: `scene.materials.names.index("light")`.
 
     **Arguments:**
 
     - `resolution`: the image size `(width, height)`; the published film is square.
     - `light_radiance`: the light's RGB radiance.
+    - `short_block`, `tall_block`: BSDFs for the blocks (default: the white Lambert),
+      e.g. a `Phong` tall block for material fitting.
 
     **Returns:**
 
@@ -174,11 +181,11 @@ def cornell_box(
     ):
         v, f = _quads_to_mesh(CORNELL_BOX_DATA_MM[part], inward)
         meshes.append(Mesh(v * mm, f, material=material, name=part))
-    for part in ("short_block", "tall_block"):
+    for part, material in (("short_block", short_block), ("tall_block", tall_block)):
         quads = np.asarray(CORNELL_BOX_DATA_MM[part])
         center = quads.reshape(-1, 3).mean(axis=0)
         v, f = _quads_to_mesh(quads, lambda c, n, center=center: float(np.dot(n, c - center)))
-        meshes.append(Mesh(v * mm, f, material=white, name=part))
+        meshes.append(Mesh(v * mm, f, material=white if material is None else material, name=part))
     light = np.asarray(CORNELL_BOX_DATA_MM["light"])
     light[..., 1] = CORNELL_LIGHT_Y_MM
     v, f = _quads_to_mesh(light, lambda c, n: -n[1])

@@ -293,16 +293,22 @@ class Measured(AbstractBSDF):
     - `sampling_resolution`: `(n_o, n_y, n_x)`, the number of `theta_o` nodes and the
       equal-area grid of each node's sampling distribution (keyword-only; default
       `(16, 64, 64)`; `n_o >= 2`).
+    - `scale`: a factor on every value (keyword-only; default 1): the differentiable
+      knob of a measured material (`f = scale * table(...)`). The sampling distribution
+      does not depend on it (it is the normalized table).
     """
 
     table: Float[Array, "nh nd nphi 3"]
     sampler: PiecewiseConstant2D
     albedo_nodes: Float[Array, "n_o 3"]
+    scale: Float[Array, ""]
 
     is_delta: ClassVar[bool] = False
     is_reciprocal: ClassVar[bool] = True
 
-    def __init__(self, table, *, sampling_resolution: tuple[int, int, int] = (16, 64, 64)):
+    def __init__(
+        self, table, *, sampling_resolution: tuple[int, int, int] = (16, 64, 64), scale=1.0
+    ):
         table = jnp.asarray(table, dtype=float)
         if table.ndim != 4 or table.shape[-1] != 3 or min(table.shape[:3]) < 2:
             raise ValueError(
@@ -317,6 +323,11 @@ class Measured(AbstractBSDF):
             )
         self.table = jnp.where(table >= 0, table, 0.0)  # NaN >= 0 is False: unmeasured -> 0.
         self.sampler, self.albedo_nodes = _build_sampling(self.table, (n_o, n_y, n_x))
+        self.scale = jnp.asarray(scale, jnp.float32)
+        if not isinstance(self.scale, jax.core.Tracer) and not (
+            self.scale.shape == () and np.isfinite(self.scale) and self.scale >= 0
+        ):
+            raise ValueError(f"`scale` must be a finite scalar >= 0, got {scale!r}.")
 
     @classmethod
     def from_merl(cls, path: str | os.PathLike, **kwargs) -> "Measured":
@@ -340,7 +351,7 @@ class Measured(AbstractBSDF):
 
     def eval(self, wi: Vec3, wo: Vec3) -> RGB:
         """Trilinear interpolation of the table at `(theta_h, theta_d, phi_d)`; 0 off support."""
-        return jnp.where(_upper(wi, wo), _lookup(self.table, wi, wo), 0.0)
+        return jnp.where(_upper(wi, wo), self.scale * _lookup(self.table, wi, wo), 0.0)
 
     def _node_pdf(self, node: Array, p: Float[Array, "2"]) -> Scalar:
         """Density on the square of node `node`'s distribution (its block of the stack)."""
@@ -372,7 +383,7 @@ class Measured(AbstractBSDF):
         """Tabulated estimate of `int f cos dw_i`, linear in `theta_o` between the nodes."""
         nodes, upper = _theta_o_nodes(wo, self._num_nodes)
         albedo = (1.0 - upper) * self.albedo_nodes[nodes[0]] + upper * self.albedo_nodes[nodes[1]]
-        return jnp.where(wo[2] > 0, albedo, 0.0)
+        return jnp.where(wo[2] > 0, self.scale * albedo, 0.0)
 
 
 # --------------------------------------------------------------------------- MERL files

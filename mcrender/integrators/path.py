@@ -75,6 +75,7 @@ iterations after most paths have ended). Random numbers come from
 (3) and `"roulette"` (1), `bounce = k - 1` at vertex `x_k`.
 """
 
+import functools
 from typing import NamedTuple
 
 import equinox as eqx
@@ -86,13 +87,16 @@ from mcrender.frame import dot, to_local
 from mcrender.integrators.base import AbstractIntegrator, Sampler
 from mcrender.integrators.mis import power_heuristic
 
-__all__ = ["RR_MODES", "STRATEGIES", "PathTracer"]
+__all__ = ["ADJOINTS", "RR_MODES", "STRATEGIES", "PathTracer", "differentiable_parameters"]
 
 STRATEGIES = ("implicit", "explicit", "mis")
 """How emission is found: BSDF sampling only, next-event estimation, or both with MIS."""
 
 RR_MODES = (None, "throughput", "albedo")
 """Russian roulette: off, survival from the path throughput, or from the BSDF's albedo."""
+
+ADJOINTS = ("autodiff", "replay")
+"""Reverse mode: JAX's own (stores every vertex), or replaying each path (O(1) in depth)."""
 
 _MAX_SURVIVAL = 0.95
 """The largest roulette survival probability (Mitsuba's cap): paths always may end."""
@@ -149,6 +153,12 @@ class PathTracer(AbstractIntegrator):
     - `rr_depth`: roulette decides on extending paths of `k ≥ rr_depth` segments
       (default 3).
     - `depth_bound`: the loop length when `max_depth=None` (default 64).
+    - `adjoint`: how reverse mode differentiates the path loop: `"autodiff"` (default;
+      JAX keeps every vertex's intermediate values, memory linear in the depth) or
+      `"replay"` (path replay backpropagation: the backward pass re-traces each path
+      from its random numbers and differentiates one vertex at a time, memory
+      independent of the depth, about one extra forward pass of time). Both give the
+      same gradient up to float rounding; forward mode (`jax.jvp`) is unaffected.
 
     !!! note "Why no roulette by default"
         Under `vmap` every path runs all `num_segments` iterations of the loop, and a
@@ -168,8 +178,11 @@ class PathTracer(AbstractIntegrator):
     rr: str | None = eqx.field(static=True, default=None)
     rr_depth: int = eqx.field(static=True, default=3)
     depth_bound: int = eqx.field(static=True, default=64)
+    adjoint: str = eqx.field(static=True, default="autodiff")
 
     def __check_init__(self):
+        if self.adjoint not in ADJOINTS:
+            raise ValueError(f"`adjoint` must be 'autodiff' or 'replay', got {self.adjoint!r}.")
         if self.strategy not in STRATEGIES:
             raise ValueError(
                 f"`strategy` must be one of {', '.join(repr(s) for s in STRATEGIES)}, got "
@@ -221,30 +234,59 @@ class PathTracer(AbstractIntegrator):
 
         `(rgb, {"depth": int32, "escaped": bool})`.
         """
-        origin = jnp.asarray(origin, jnp.float32)
-        direction = jnp.asarray(direction, jnp.float32)
-        zero = jnp.zeros((), jnp.float32)
+        if self.adjoint == "replay":
+            parameters, rest = differentiable_parameters(scene)
+            return _replay_radiance(self, parameters, rest, origin, direction, time, sampler)
+        path = self._trace(scene, origin, direction, time, sampler)
+        return path.radiance, {"depth": path.depth, "escaped": path.escaped}
+
+    def _trace(self, scene, origin: Vec3, direction: Vec3, time: Scalar, sampler) -> _Path:
+        """The path's final state after the loop over `num_segments` segments."""
         park = _parking_ray(scene)
-        path = _Path(
-            origin=origin,
-            direction=direction,
-            beta=jnp.ones(3, jnp.float32),
-            radiance=jnp.zeros(3, jnp.float32),
-            active=jnp.array(True),
-            after_delta=jnp.array(True),
-            pdf_bsdf=zero,
-            prev_point=origin,
-            eta_scale=jnp.ones((), jnp.float32),
-            depth=jnp.zeros((), jnp.int32),
-            escaped=jnp.array(False),
-        )
 
         def step(i, p):
-            si = scene.intersect(p.origin, p.direction, time)
-            return self._vertex(scene, sampler, park, i, p, si)
+            return self._step(scene, sampler, park, time, i, p)
 
-        path = jax.lax.fori_loop(0, self.num_segments, step, path)
-        return path.radiance, {"depth": path.depth, "escaped": path.escaped}
+        return jax.lax.fori_loop(0, self.num_segments, step, _camera_path(origin, direction))
+
+    def _step(self, scene, sampler, park, time, i, path: _Path) -> _Path:
+        """Trace segment `i + 1` and process the vertex it ends at."""
+        si = scene.intersect(path.origin, path.direction, time)
+        return self._vertex(scene, sampler, park, i, path, si)
+
+    def _replay_gradient(self, parameters, rest, origin, direction, time, sampler, L, dL):
+        r"""`dL · ∂L̂/∂θ` by replaying the path (path replay backpropagation), O(1) memory.
+
+        With the path's geometry fixed (detached sampling), `L̂ = Σ_i β_i ⊙ c_i(θ)` and
+        `β_{i+1} = β_i ⊙ w_i(θ)`, per RGB channel: `c_i` what vertex `i` adds (emission
+        and NEE, over `β_i`), `w_i` its sampling weight (over the roulette's `q`). Then
+
+            ∂L̂ = Σ_i [ β_i ⊙ ∂c_i + ∂w_i ⊙ R_i / w_i ],   R_i = Σ_{k>i} β_k ⊙ c_k = L̂ - L̂_{≤i},
+
+        because `∂β_k = β_k Σ_{j<k} ∂w_j / w_j`. `R_i`, the radiance still to come, is
+        the forward pass's `L̂` minus what the replay has accumulated so far (Vicini,
+        Speierer and Jakob 2021, eq. 10). So one forward replay, differentiating each
+        step on its own, gives the gradient: step `i`'s vector-Jacobian product with
+        cotangents `dL` on the new radiance `L̂_{≤i}` and `dL ⊙ R_i / β_{i+1}` on the new
+        throughput `β_{i+1} = β_i w_i` (both zero where the path has ended).
+        """
+        park = _parking_ray(eqx.combine(parameters, rest))
+
+        def replay(i, carry):
+            path, gradient = carry
+
+            def step(theta):
+                new = self._step(eqx.combine(theta, rest), sampler, park, time, i, path)
+                return (new.radiance, new.beta), new
+
+            (radiance, beta), pullback, new = jax.vjp(step, parameters, has_aux=True)
+            (g,) = pullback((dL, _safe_div(dL * (L - radiance), beta)))
+            return new, jax.tree.map(jnp.add, gradient, g)
+
+        zero = jax.tree.map(jnp.zeros_like, parameters)
+        start = _camera_path(origin, direction)
+        _, gradient = jax.lax.fori_loop(0, self.num_segments, replay, (start, zero))
+        return gradient
 
     # ----- one vertex of the path ----------------------------------------------------
 
@@ -271,7 +313,9 @@ class PathTracer(AbstractIntegrator):
         if self.rr is not None:
             if self.rr == "throughput":
                 eta_scale = eta_scale * _refraction_eta2(scene, si, wi)
-            q = self._survival(scene, si, beta * eta_scale)
+            # A constant of the estimator: E[1{u < q} β / q] = β for any fixed q, while a
+            # q moving with θ would add the biased term -β ∂q / q to the gradient.
+            q = jax.lax.stop_gradient(self._survival(scene, si, beta * eta_scale))
             roulette = (i + 1 >= self.rr_depth) & extend
             survive = sampler.uniforms("roulette", 1, i)[0] < q
             extend = extend & (survive | ~roulette)
@@ -339,6 +383,86 @@ class PathTracer(AbstractIntegrator):
 # ----------------------------------------------------------------------------------
 # Helpers
 # ----------------------------------------------------------------------------------
+
+
+def _camera_path(origin: Vec3, direction: Vec3) -> _Path:
+    """The state of a path about to trace its camera ray."""
+    origin = jnp.asarray(origin, jnp.float32)
+    zero = jnp.zeros((), jnp.float32)
+    return _Path(
+        origin=origin,
+        direction=jnp.asarray(direction, jnp.float32),
+        beta=jnp.ones(3, jnp.float32),
+        radiance=jnp.zeros(3, jnp.float32),
+        active=jnp.array(True),
+        after_delta=jnp.array(True),
+        pdf_bsdf=zero,
+        prev_point=origin,
+        eta_scale=jnp.ones((), jnp.float32),
+        depth=jnp.zeros((), jnp.int32),
+        escaped=jnp.array(False),
+    )
+
+
+def differentiable_parameters(scene):
+    """`(parameters, rest)`: the scene's material and emitted-radiance arrays, and the rest.
+
+    `eqx.combine(parameters, rest)` is the scene. `parameters` holds every inexact array
+    of `scene.materials` and the emitters' radiances (point intensities, area-light
+    radiance, sky radiance); the geometry, emitters' included, is held fixed
+    (visibility is not differentiated).
+    """
+    emitters = scene.emitters
+    radiance_arrays = [
+        getattr(light, name)
+        for light, name in (
+            (emitters.point, "intensities"),
+            (emitters.area, "radiance"),
+            (emitters.sky, "radiance"),
+        )
+        if light is not None
+    ]
+    spec = jax.tree.map(lambda _: False, scene)
+    spec = eqx.tree_at(
+        lambda s: s.materials, spec, replace=jax.tree.map(eqx.is_inexact_array, scene.materials)
+    )
+    spec = eqx.tree_at(
+        lambda s: [
+            getattr(light, name)
+            for light, name in (
+                (s.emitters.point, "intensities"),
+                (s.emitters.area, "radiance"),
+                (s.emitters.sky, "radiance"),
+            )
+            if light is not None
+        ],
+        spec,
+        replace=[True] * len(radiance_arrays),
+    )
+    return eqx.partition(scene, spec)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
+def _replay_radiance(tracer, parameters, rest, origin, direction, time, sampler):
+    """`PathTracer.radiance` with the path-replay adjoint (`_replay_gradient`)."""
+    path = tracer._trace(eqx.combine(parameters, rest), origin, direction, time, sampler)
+    return path.radiance, {"depth": path.depth, "escaped": path.escaped}
+
+
+def _replay_forward(tracer, parameters, rest, origin, direction, time, sampler):
+    out = _replay_radiance(tracer, parameters, rest, origin, direction, time, sampler)
+    return out, (parameters, rest, origin, direction, time, sampler, out[0])
+
+
+def _replay_backward(tracer, residuals, cotangents):
+    parameters, rest, origin, direction, time, sampler, L = residuals
+    gradient = tracer._replay_gradient(
+        parameters, rest, origin, direction, time, sampler, L, cotangents[0]
+    )
+    return gradient, None, None, None, None, None
+
+
+_replay_radiance.defvjp(_replay_forward, _replay_backward)
 
 
 def _parking_ray(scene) -> tuple[Vec3, Vec3]:
