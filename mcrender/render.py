@@ -322,7 +322,7 @@ def render(
     `chunk_spp` samples per pixel at a time (`PathTracer(adjoint="replay")` also makes
     it independent of the path depth).
     """
-    if _is_traced(scene, key):
+    if _is_traced(scene, integrator, key):
         _check(scene, integrator, spp, chunk_spp, pixel_filter)
         width, height = scene.camera.resolution
         if chunk_spp is None:
@@ -380,7 +380,7 @@ def _render_traced(scene, integrator, spp: int, key, chunk_spp: int, filt: str) 
 
     def add_chunk(sums, first):
         values = _chunk_values(scene, integrator, key, pixels, first, chunk_spp, strata, filt)
-        in_range = (first + jnp.arange(chunk_spp, dtype=jnp.uint32)) < spp
+        in_range = ((first + jnp.arange(chunk_spp, dtype=jnp.uint32)) < spp)[None, :]
         finite = jnp.all(jnp.isfinite(values), axis=-1)
         values = jnp.where((finite & in_range)[..., None], values, 0.0)
         total, total_sq, bad = sums

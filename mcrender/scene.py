@@ -225,13 +225,17 @@ class MaterialTable(eqx.Module):
         """
         return _dispatch(self.bsdfs, material_id, fn)
 
+    def dispatch_sampling(self, material_id: Int[Array, ""], fn: Callable) -> Any:
+        """`fn` of the material's detached *sampling* BSDF (`dispatch` otherwise)."""
+        return _dispatch(self._samplers(), material_id, fn)
+
     def eval(self, material_id: Int[Array, ""], wi: Vec3, wo: Vec3) -> RGB:
         """`f(wi, wo)` of the material's BSDF, without the cosine (local frame)."""
         return self.dispatch(material_id, lambda b: b.eval(wi, wo))
 
     def pdf(self, material_id: Int[Array, ""], wi: Vec3, wo: Vec3) -> Scalar:
         """The solid-angle density of the material's `sample` producing `wi` (detached)."""
-        return _dispatch(self._samplers(), material_id, lambda b: b.pdf(wi, wo))
+        return self.dispatch_sampling(material_id, lambda b: b.pdf(wi, wo))
 
     def sample(
         self, material_id: Int[Array, ""], u: Float[Array, "3"], wo: Vec3

@@ -40,12 +40,13 @@ They approximate the spectra integrated against the sRGB color matching function
 """
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
 from mcrender.bsdf import AbstractBSDF, Lambert
 from mcrender.camera import Camera
-from mcrender.emitters import ConstantSky
+from mcrender.emitters import ConstantSky, PointLights
 from mcrender.geometry.meshes import geodesic_sphere, make_displaced_sphere
 from mcrender.scene import Mesh, Scene
 
@@ -147,6 +148,7 @@ def cornell_box(
     light_radiance=CORNELL_LIGHT_RADIANCE,
     short_block: AbstractBSDF | None = None,
     tall_block: AbstractBSDF | None = None,
+    emitters: Sequence[PointLights | ConstantSky] = (),
 ) -> Scene:
     """The Cornell box from the published measured data, in metres (module docstring).
 
@@ -162,6 +164,7 @@ def cornell_box(
     - `light_radiance`: the light's RGB radiance.
     - `short_block`, `tall_block`: BSDFs for the blocks (default: the white Lambert),
       e.g. a `Phong` tall block for material fitting.
+    - `emitters`: extra point lights or a sky (the box is open towards the camera).
 
     **Returns:**
 
@@ -197,7 +200,7 @@ def cornell_box(
         fov=CORNELL_CAMERA_FOV,
         resolution=resolution,
     )
-    return Scene.from_meshes(meshes, camera=camera, name="cornell_box()")
+    return Scene.from_meshes(meshes, emitters=emitters, camera=camera, name="cornell_box()")
 
 
 def cornell_light_free_pixels(camera: Camera) -> np.ndarray:

@@ -60,6 +60,10 @@ divided by `q` (`E[β'] = q β/q + (1 - q) 0 = β`: unbiased), with
   so that paths inside glass are not killed more often (pbrt's `etaScale`);
 - `rr="albedo"`: `q = min(max_c ρ(x_k, ω_o), 0.95)`, the BSDF's `directional_albedo`.
 
+`q` is a constant of the estimator for gradients (detached; a `q` moving with the
+parameters would bias them). With the BSDF sampling frozen (`Scene.with_frozen_sampling`)
+`rr="albedo"` takes `ρ` from the frozen sampling BSDF, so its decisions are frozen too.
+
 `max_depth=None` (roulette required) estimates the whole series, up to the loop's
 bound `depth_bound = B` (default 64): the bounded loop truncates at `B` segments, a
 bias of the tail above, `≤ ρ_max^B max(L_e) / (1 - ρ_max)` (`0.8^64 ≈ 6e-7`
@@ -375,7 +379,9 @@ class PathTracer(AbstractIntegrator):
         else:
             n = scene.shading_frame_normal(si)
             wo = to_local(si.wo, n)
-            albedo = scene.materials.dispatch(si.material_id, lambda b: b.directional_albedo(wo))
+            albedo = scene.materials.dispatch_sampling(
+                si.material_id, lambda b: b.directional_albedo(wo)
+            )
             value = _max_component(albedo)
         return jnp.minimum(value, _MAX_SURVIVAL)
 
