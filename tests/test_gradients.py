@@ -129,12 +129,15 @@ def _weights(seed=2):
     )
 
 
-def _fd_check(grad_fn, value_fn, theta, names, key):
+def _fd_check(value_and_grad, theta, names, key):
     """Per parameter, `∇F · v` against the central difference of `F` (module docstring).
 
     Also checks that the effect is well above the tolerance (else the check is void).
+    `value_and_grad` is one compiled function (the values at `θ ± h v` come from it too:
+    one compilation instead of two).
     """
-    grad = grad_fn(theta, key)
+    _, grad = value_and_grad(theta, key)
+    value_fn = lambda t, k: value_and_grad(t, k)[0]  # noqa: E731
     directions = _directions(theta)
     for name in names:
         h = FD_STEP.get(name, DEFAULT_STEP)
@@ -184,20 +187,21 @@ def path_case():
         image = mcrender.render(_with(frozen, theta), integrator, spp=2, key=key).image
         return jnp.mean(weights * image)
 
-    grad_fn = jax.jit(jax.grad(loss), static_argnames="adjoint")
-    return jax.jit(loss), grad_fn, _theta(frozen, PATH_PARAMS)
+    value_and_grad = jax.jit(jax.value_and_grad(loss), static_argnames="adjoint")
+    return value_and_grad, _theta(frozen, PATH_PARAMS)
 
 
 def test_path_tracer_gradient_matches_finite_differences(path_case):
-    value_fn, grad_fn, theta = path_case
-    _fd_check(grad_fn, value_fn, theta, PATH_PARAMS, jax.random.key(3))
+    value_and_grad, theta = path_case
+    _fd_check(value_and_grad, theta, PATH_PARAMS, jax.random.key(3))
 
 
 def test_replay_adjoint_equals_autodiff(path_case):
     """`adjoint="replay"` (O(1) memory in depth) gives autodiff's gradient to float rounding."""
-    _, grad_fn, theta = path_case
+    value_and_grad, theta = path_case
     key = jax.random.key(3)
-    autodiff, replay = grad_fn(theta, key), grad_fn(theta, key, adjoint="replay")
+    _, autodiff = value_and_grad(theta, key)
+    _, replay = value_and_grad(theta, key, adjoint="replay")
     for name in theta:
         np.testing.assert_allclose(replay[name], autodiff[name], rtol=1e-4, atol=1e-7, err_msg=name)
 
@@ -223,7 +227,7 @@ def test_direct_lighting_gradient_matches_finite_differences():
         return jnp.mean(weights * image)
 
     theta = _theta(frozen, DIRECT_PARAMS)
-    _fd_check(jax.jit(jax.grad(loss)), jax.jit(loss), theta, DIRECT_PARAMS, jax.random.key(6))
+    _fd_check(jax.jit(jax.value_and_grad(loss)), theta, DIRECT_PARAMS, jax.random.key(6))
 
 
 def test_ambient_occlusion_gradient_is_zero():
@@ -252,7 +256,6 @@ def test_radiosity_gradient_matches_finite_differences():
     material = np.asarray(scene.material_ids)[np.asarray(patches.triangle)]
     red = jnp.asarray(material == scene.materials.names.index("left_wall"))
 
-    @jax.jit
     def loss(scale):
         albedo = patches.albedo * jnp.where(red[:, None], scale, 1.0)
         solution = radiosity.solve(F, albedo, patches.emission, method="direct")
@@ -260,10 +263,13 @@ def test_radiosity_gradient_matches_finite_differences():
         image = mcrender.render(scene, integrator, spp=1, key=jax.random.key(0)).image
         return jnp.mean(weights * image)
 
+    value_and_grad = jax.jit(jax.value_and_grad(loss))
     scale, h = jnp.float32(1.0), 2.0**-7
-    exact = float(jax.jit(jax.grad(loss))(scale))
-    fd = (np.float64(loss(scale + h)) - np.float64(loss(scale - h))) / (2 * h)
-    tol = 2e-3 * abs(exact) + 64 * EPS32 * float(loss(scale)) / h
+    value, exact = (float(x) for x in value_and_grad(scale))
+    fd = (np.float64(value_and_grad(scale + h)[0]) - np.float64(value_and_grad(scale - h)[0])) / (
+        2 * h
+    )
+    tol = 2e-3 * abs(exact) + 64 * EPS32 * value / h
     assert abs(exact - fd) <= tol, (exact, fd, tol)
     assert abs(fd) > 3 * tol
 
