@@ -41,7 +41,15 @@ from mcrender import rng
 from mcrender._typing import Array, UInt32
 from mcrender.integrators.base import AbstractIntegrator, Sampler
 
-__all__ = ["RenderResult", "Strata", "film_position", "render", "render_progressive", "tent"]
+__all__ = [
+    "RenderResult",
+    "Strata",
+    "compile_seconds",
+    "film_position",
+    "render",
+    "render_progressive",
+    "tent",
+]
 
 FILTERS = ("box", "tent")
 
@@ -59,6 +67,15 @@ def _record_compile_time(event: str, seconds: float, **_) -> None:
 
 
 jax.monitoring.register_event_duration_secs_listener(_record_compile_time)
+
+
+def compile_seconds() -> float:
+    """Seconds JAX has spent tracing and compiling in this process so far (all functions).
+
+    Differences of it around a call give that call's compile time (what `RenderResult`
+    reports, and what benchmarks subtract from wall times).
+    """
+    return _compile_seconds[0]
 
 
 class RenderResult(eqx.Module):

@@ -162,7 +162,9 @@ class PathTracer(AbstractIntegrator):
       `"replay"` (path replay backpropagation: the backward pass re-traces each path
       from its random numbers and differentiates one vertex at a time, memory
       independent of the depth, about one extra forward pass of time). Both give the
-      same gradient up to float rounding; forward mode (`jax.jvp`) is unaffected.
+      same gradient up to float rounding. Forward mode (`jax.jvp`, `jax.jacfwd`) cannot
+      go through the replay adjoint's `custom_vjp` (JAX raises): use
+      `adjoint="autodiff"` there (forward mode keeps no per-vertex values anyway).
 
     !!! note "Why no roulette by default"
         Under `vmap` every path runs all `num_segments` iterations of the loop, and a
