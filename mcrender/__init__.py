@@ -5,7 +5,8 @@ The public API, re-exported explicitly. Modules by layer:
 - leaves: `rng` (the one key design), `warp` (warps and pdfs), `frame`, `bsdf`;
 - tools: `mc` (estimators and their error), `stats` (chi-square and mean tests);
 - scene queries: `geometry` (BVH), `scene`, `emitters`, `camera`, `scenes`;
-- estimators: `integrators`, and `render` to average them into images; `image` output.
+- estimators: `integrators`, and `render` to average them into images; `image` output;
+- fitting: `inverse` (losses, optimistix fits of materials to images and to BRDF data).
 """
 
 from mcrender import (
@@ -16,6 +17,7 @@ from mcrender import (
     geometry,
     image,
     integrators,
+    inverse,
     mc,
     rng,
     scenes,
@@ -42,6 +44,7 @@ __all__ = [
     "geometry",
     "image",
     "integrators",
+    "inverse",
     "load",
     "mc",
     "render",

@@ -15,11 +15,18 @@ numbers `ξ` (the key).
   function (smooth in the material parameters once `Scene.with_frozen_sampling()`
   fixes the sampled directions), and least squares (Levenberg-Marquardt,
   Gauss-Newton) or BFGS solve `min_θ ||I(θ, ξ0) - T||²` to convergence. Its minimizer
-  carries the noise of that one render: a *noise floor* of order
-  `sqrt(diag((JᵀJ)⁻¹ Jᵀ Σ J (JᵀJ)⁻¹))`, `Σ` the per-pixel variance of the render.
+  carries the noise of that one render: a fluctuation of order
+  `sqrt(diag((JᵀJ)⁻¹ Jᵀ Σ J (JᵀJ)⁻¹))` (`Σ` the per-pixel variance), and a *bias*:
+  the render's squared noise depends on the parameters (`ρ² Var X` for `I = ρ X`), and
+  the minimizer trades fit for less noise (for a lone albedo, a pull towards 0 by the
+  factor `1 / (1 + CV²)`; see `fit`'s warning).
+  `fit(..., method="bfgs", decorrelate=True)` minimizes the product of two
+  independent fixed-key renders' residuals instead, whose mean is `||E I(θ) - T||²`:
+  no bias, the fluctuation only.
 - *Stochastic gradients*: a fresh key every step, with the unbiased gradient of
   `||E I(θ) - T||²` from two independent renders (`decorrelated_l2`), and Adam.
-  No noise floor from a fixed key, but the iterates fluctuate with the step size.
+  No fixed key, hence neither bias nor fixed noise, but the iterates fluctuate with
+  the step size.
 
 **Constraints by reparametrization.** The solvers work on unconstrained `u`; each
 parameter leaf is `x = c.forward(u)` for its constraint `c`: `unit_interval`
@@ -28,7 +35,7 @@ for Phong exponents, whose natural scale is relative), or none.
 
 Public: the losses `l2`, `relative_l2`, `decorrelated_l2`; the constraints
 `UnitInterval`, `Positive`, `LogPositive`, `Unconstrained` and their instances
-`unit_interval`, `positive`, `log_positive`; `bsdf_constraints`; `fit` and its
+`unit_interval`, `positive`, `log_positive`, `unconstrained`; `bsdf_constraints`; `fit` and its
 `FitResult`; the BRDF-space fit `fit_brdf` with its direction grid `brdf_directions`.
 """
 
@@ -66,6 +73,7 @@ __all__ = [
     "log_positive",
     "positive",
     "relative_l2",
+    "unconstrained",
     "unit_interval",
 ]
 
@@ -514,7 +522,10 @@ def fit(
       a deterministic objective), their Jacobian by forward-mode (`jac="fwd"`, one
       tangent per parameter; `"bwd"` for reverse mode). Levenberg-Marquardt damps the
       Gauss-Newton step in a trust region: robust from far away; Gauss-Newton takes
-      full steps: fast near a solution, may diverge from a poor start.
+      full steps: fast near a solution, may diverge from a poor start. (optimistix
+      damps with `λ I`, not Marquardt's `λ diag(JᵀJ)`: a parameter whose Jacobian
+      column is small, such as a dark channel through a sigmoid, takes tens of
+      steps rather than a few.)
     - `"bfgs"` (optimistix): quasi-Newton minimization of the loss on the fixed key;
       with `decorrelate=True`, of `(1/n) Σ w (I(θ, k_a) - T)(I(θ, k_b) - T)` with the
       two fixed keys `k_a, k_b = split(key)` instead (below).
@@ -529,10 +540,12 @@ def fit(
         Σ_p Var I_p(θ)`, and the variance grows with the parameters that scale the
         image: for an albedo, `I = ρ X` and the least-squares `ρ̂ = Σ X T / Σ X²` is
         pulled *down* by the factor `≈ 1 / (1 + CV²)`, `CV` the pixels' relative
-        standard error (regression dilution). It shrinks as `1 / spp`, and cannot be
-        averaged away by restarts. The product of two independent renders' residuals
-        averages to `||E I(θ) - T||²` exactly (`decorrelated_l2`), so its minimizer
-        (`decorrelate=True`, or `"adam"`) has no such bias, only the fluctuation.
+        standard error (regression dilution); coupled parameters can be biased either
+        way (`experiments/fit_brdf.py`: -13 % to +32 % at 16 spp). It shrinks as
+        `1 / spp`, and cannot be averaged away by restarts. The product of two
+        independent renders' residuals averages to `||E I(θ) - T||²` exactly
+        (`decorrelated_l2`), so its minimizer (`decorrelate=True`, or `"adam"`) has no
+        such bias, only the fluctuation.
 
     Parameters are reparametrized by `constraints` (module docstring); the solver state
     and the tolerances live in the unconstrained space. Every step is jitted once.
@@ -581,8 +594,7 @@ def fit(
     `ValueError` for an unknown `method` or `loss`, a non-finite or out-of-domain
     `params0`, non-finite `target`, a `target` whose shape differs from the image's,
     `constraints` that do not match `params0`, `decorrelate` with another method than
-    `"bfgs"`; `TypeError` if `image_fn` does not
-    return one array.
+    `"bfgs"`; `TypeError` if `image_fn` does not return one array.
     """
     start = time.perf_counter()
     target = _check_inputs(image_fn, params0, target, key, method, loss)
@@ -641,12 +653,19 @@ def _run_optimistix(image_fn, parametrization, u0, target, weight, key, method, 
     (BFGS); the loss rides along as aux. `step` returns the aux of the point it was
     given (optimistix's contract), so the history pairs each input iterate with its
     loss; the final iterate's loss is one more evaluation.
+
+    The solvers see the objective divided by its value at the start, `loss / |loss(u0)|`
+    (residuals by its square root). An image loss has a tiny curvature in `u` (`~1e-3`):
+    optimistix's BFGS starts from the identity Hessian and Levenberg-Marquardt from the
+    damping `λ = 1`, so their first steps would be a thousand times too short (LM then
+    spends several steps growing its trust region); normalized, they are about right
+    or overshoot, which the line search or trust region corrects in a step or two.
     """
     solver = _solver(method, opts["rtol"], opts["atol"])
     least_squares = method != "bfgs"
 
     def fn(u, args):
-        target, key = args
+        target, key, scale = args
         params = parametrization.to_params(u)
         if opts["decorrelate"]:
             r_a, r_b = (
@@ -654,12 +673,15 @@ def _run_optimistix(image_fn, parametrization, u0, target, weight, key, method, 
                 for k in jax.random.split(key)
             )
             value = jnp.sum(r_a * r_b)
-            return value, value
+            return scale * value, value
         r = _weighted_residuals(image_fn(params, key), target, weight)
         value = jnp.sum(r * r)
-        return (r if least_squares else value), value
+        return (jnp.sqrt(scale) * r if least_squares else scale * value), value
 
-    args = (target, key)
+    evaluate = eqx.filter_jit(fn)
+    loss0 = abs(float(evaluate(u0, (target, key, jnp.float32(1.0)))[1]))
+    scale = jnp.float32(1.0 / loss0 if 0 < loss0 < np.inf else 1.0)
+    args = (target, key, scale)
     options = {"jac": opts["jac"]} if least_squares else {}
     tags = frozenset()
     f_struct, aux_struct = jax.eval_shape(fn, u0, args)
@@ -679,7 +701,7 @@ def _run_optimistix(image_fn, parametrization, u0, target, weight, key, method, 
         done, result = terminate(u, state, args)
         if not _all_finite(u):
             break
-    final = float(eqx.filter_jit(fn)(u, args)[1])
+    final = float(evaluate(u, args)[1])
     history.append(u)
     losses.append(final)
     successful = result == optx.RESULTS.successful

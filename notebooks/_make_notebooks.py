@@ -202,9 +202,148 @@ plt.xlabel("samples per pixel"); plt.legend(); plt.grid(True, which="both", alph
 ]
 
 
+INVERSE_RENDERING = [
+    """md:
+# Inverse rendering: gradients of a render, and fitting materials
+
+`mcrender.render` is differentiable when called under a trace (`jax.grad`, `jax.jvp`,
+`jax.jit`): material parameters and emission get gradients, visibility does not
+(no edge sampling). `mcrender.inverse` adds losses, constraints and `fit`.
+Parameters first.
+""",
+    """
+import os
+QUICK = os.environ.get("MCRENDER_QUICK") == "1"   # the test suite runs this notebook small
+RESOLUTION = (16, 16) if QUICK else (64, 64)
+SPP = 4 if QUICK else 16
+TARGET_RENDERS = 4 if QUICK else 16   # the target averages this many renders of SPP samples
+SEED = 0
+""",
+    """
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import matplotlib.pyplot as plt
+import numpy as np
+
+import mcrender
+from mcrender import inverse, scenes
+from mcrender.bsdf import BlinnPhong, Lambert, Measured, ModifiedPhong, Phong, tabulate_merl
+from mcrender.integrators import DirectLighting, PathTracer
+
+key = jax.random.key(SEED)
+# Sampling frozen at the published materials: with a fixed key, the image is then a
+# smooth function of the materials, whose derivative is exactly what autodiff returns.
+box = scenes.cornell_box(RESOLUTION).with_frozen_sampling()
+red = box.materials.names.index("left_wall")
+integrator = DirectLighting(strategy="light") if QUICK else PathTracer(max_depth=3)
+true_red = np.asarray(box.materials.bsdfs[red].albedo)
+
+def render_with_red(albedo, key):
+    # The image with the red wall's albedo replaced (traceable in `albedo`).
+    scene = eqx.tree_at(lambda s: s.materials.bsdfs[red], box, Lambert(albedo))
+    return mcrender.render(scene, integrator, spp=SPP, key=key).image
+""",
+    """md:
+## The derivative of an image with respect to an albedo
+
+`jax.jacfwd` gives `∂I/∂ρ` for the three channels of the red wall's albedo: one
+forward-mode tangent each. With a path tracer the derivative is nonzero wherever red
+light arrives: the wall, and the color bleeding onto the floor, ceiling and blocks.
+""",
+    """
+a0 = jnp.asarray(true_red, jnp.float32)
+render_image = jax.jit(render_with_red)
+image = render_image(a0, key)
+J = jax.jit(jax.jacfwd(render_with_red))(a0, key)  # (H, W, 3, 3): ∂I[h, w, c] / ∂ρ[c']
+fig, axes = plt.subplots(1, 2, figsize=(8, 4))
+axes[0].imshow(mcrender.image.tonemap(image)); axes[0].set_title("image")
+axes[1].imshow(np.asarray(J[..., 0, 0]), cmap="magma"); axes[1].set_title("∂I_red / ∂ρ_red")
+for ax in axes: ax.axis("off")
+""",
+    """md:
+## A finite-difference check
+
+With a fixed key, BSDF sampling that moves with the parameters would make the
+image only piecewise smooth; `Scene.with_frozen_sampling()` (above) fixes the sampled
+directions, so that the fixed-key image is a smooth function whose derivative is
+exactly what autodiff returns. A central difference of the mean image then agrees
+with `jax.grad` to float32 rounding.
+""",
+    """
+mean_image = jax.jit(lambda a: jnp.mean(render_with_red(a, key)))
+h = 1e-2
+grad = jax.jit(jax.grad(mean_image))(a0)
+fd = [(mean_image(a0.at[c].add(h)) - mean_image(a0.at[c].add(-h))) / (2 * h) for c in range(3)]
+print("autodiff          ", np.asarray(grad))
+print("central difference", np.asarray(fd))
+""",
+    """md:
+## Fitting the red wall's albedo from an image
+
+The target averages renders with other keys (`TARGET_RENDERS × SPP` samples). `fit` with
+Levenberg-Marquardt on a fixed key is fast but **biased**: the fixed render's own
+squared noise grows with the albedo (`I = ρ X`) and pulls the estimate down by about
+`1 / (1 + CV²)` (regression dilution). BFGS on the *decorrelated* objective
+`(I_a - T)·(I_b - T)` with two independent keys has the expectation
+`||E I - T||²` and removes the bias; what is left is noise. Pixels that see the
+light are left out (their anti-aliasing noise is huge).
+""",
+    """
+target = np.mean([render_image(a0, k) for k in jax.random.split(jax.random.key(SEED + 1), TARGET_RENDERS)],
+                 axis=0)
+mask = scenes.cornell_light_free_pixels(box.camera)[..., None] * np.ones(3, np.float32)
+common = dict(constraints=inverse.unit_interval, pixel_weight=mask)
+lm = inverse.fit(render_with_red, np.full(3, 0.5), target, key=jax.random.key(SEED + 2), **common)
+dec = inverse.fit(render_with_red, lm.params, target, key=jax.random.key(SEED + 3), method="bfgs",
+                  decorrelate=True, max_steps=15 if QUICK else 50, **common)
+for name, r in (("LM, fixed key", lm), ("BFGS, decorrelated", dec)):
+    print(f"{name:20s} {np.round(np.asarray(r.params), 4)}  rel. error "
+          f"{np.round(np.asarray(r.params) / true_red - 1, 3)}  {r.num_steps} steps, {r.seconds:.1f} s")
+print(f"{'truth':20s} {true_red}")
+plt.semilogy(lm.loss, label="LM (fixed key)")
+plt.semilogy(lm.num_steps + np.arange(dec.num_steps + 1), np.abs(dec.loss), label="BFGS (decorrelated, |loss|)")
+plt.xlabel("solver step"); plt.ylabel("loss"); plt.legend(); plt.grid(True, which="both", alpha=0.3);
+""",
+    """md:
+## Fitting an analytic BRDF to tabulated data
+
+`fit_brdf` fits in BRDF space: Levenberg-Marquardt on `f cos θ_i` over a stratified
+grid of direction pairs. The "measured" data here is a modified Phong (Lafortune &
+Willems) tabulated in MERL's half/difference layout; Phong lacks its `1 / cos θ_i`
+normalization difference, Blinn-Phong its lobe shape. Below, `f cos θ_i` in the plane
+of incidence for two viewing angles (positive `θ_i` on the mirror side).
+""",
+    """
+resolution = (45, 45, 90) if QUICK else (90, 90, 180)
+data = ModifiedPhong(kd=np.array([0.1, 0.2, 0.4]), ks=0.5, exponent=25.0)
+measured = Measured(tabulate_merl(data, resolution), sampling_resolution=(2, 4, 4))
+fits = {cls.__name__: inverse.fit_brdf(cls, measured) for cls in (Phong, BlinnPhong)}
+for name, r in fits.items():
+    p = r.params
+    print(f"{name:10s} kd {np.round(np.asarray(p.kd), 3)} ks {np.round(np.asarray(p.ks), 3)} "
+          f"exponent {float(p.exponent):.1f}  ({r.num_steps} steps, {r.seconds:.1f} s)")
+
+t = np.linspace(-np.pi / 2 + 1e-3, np.pi / 2 - 1e-3, 301)
+wi = jnp.asarray(np.stack([-np.sin(t), 0 * t, np.cos(t)], -1), jnp.float32)
+fig, axes = plt.subplots(1, 2, figsize=(10, 4), subplot_kw=dict(projection="polar"))
+for ax, theta_o in zip(axes, (30.0, 60.0)):
+    wo = jnp.broadcast_to(jnp.asarray([np.sin(np.radians(theta_o)), 0, np.cos(np.radians(theta_o))],
+                                      jnp.float32), wi.shape)
+    for name, bsdf, style in (("measured", measured, "k-"), ("Phong", fits["Phong"].params, "C0--"),
+                              ("Blinn-Phong", fits["BlinnPhong"].params, "C3--")):
+        ax.plot(t, np.asarray(jax.vmap(bsdf.eval)(wi, wo)[:, 2] * wi[:, 2]), style, label=name)
+    ax.set_theta_zero_location("N"); ax.set_theta_direction(-1)
+    ax.set_thetamin(-90); ax.set_thetamax(90); ax.set_title(f"θ_o = {theta_o:.0f}° (blue)")
+axes[0].legend(loc="lower left", fontsize=8);
+""",
+]
+
+
 def main():
     nbf.write(notebook(ESTIMATORS), HERE / "estimators.ipynb")
     nbf.write(notebook(PATH_TRACING), HERE / "path_tracing.ipynb")
+    nbf.write(notebook(INVERSE_RENDERING), HERE / "inverse_rendering.ipynb")
 
 
 if __name__ == "__main__":

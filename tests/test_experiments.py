@@ -45,3 +45,23 @@ def test_mc_1d(tmp_path):
     last = {m: dict(pts)[max(dict(pts))] for m, pts in by.items()}
     assert last["importance"] < last["uniform"] / 2
     assert last["stratified"] < last["uniform"] / 100
+
+
+def test_fit_brdf(tmp_path):
+    result = run_experiment("fit_brdf", tmp_path)
+    for name in ("fit_brdf_image.png", "fit_brdf_lobes.png"):
+        assert (tmp_path / name).stat().st_size > 10_000
+    rows = read_rows(tmp_path / "fit_brdf_image.csv")
+    assert {"stage", "step", "loss", "white_r", "exponent", "relerr_kd"} <= set(rows[0])
+    lm = [float(r["loss"]) for r in rows if r["stage"] == "levenberg_marquardt"]
+    # Levenberg-Marquardt records accepted points only: its loss never increases.
+    assert lm[-1] < lm[0] and np.all(np.diff(lm) <= 1e-6 * lm[0])
+    summary = read_rows(tmp_path / "fit_brdf_summary.csv")
+    assert len(summary) == 16 and all(float(r["noise_floor_sd"]) > 0 for r in summary)
+    lobes = read_rows(tmp_path / "fit_brdf_lobes.csv")
+    assert {(r["model"], r["compression"]) for r in lobes} == {
+        (m, c) for m in ("Phong", "BlinnPhong") for c in ("None", "cbrt")
+    }
+    # The GGX paint is outside both families: no fit is exact, every fit beats no model.
+    assert all(0.05 < float(r["relative_rms_error"]) < 1.0 for r in lobes)
+    assert set(result) == {"image", "lobes", "summary"}

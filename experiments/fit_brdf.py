@@ -1,0 +1,534 @@
+r"""Fitting materials: a Cornell box from its image alone, and analytic BRDFs to a measured one.
+
+**(1) Image space.** A target Cornell box is rendered with the published wall albedos
+and Phong blocks (one material, `kd`, `ks`, exponent 40), lit by the ceiling light and
+by a small "flash" point light in front of the box, placed so that the tall block's
+highlight faces the camera (the ceiling light alone reaches the front faces only at
+grazing angles, and no highlight of it is visible: the exponent would be barely
+constrained). The short block's faces see the flash far off the lobe and pin down
+`kd`, which the highlight alone confuses with the lobe's flat top. The fit starts
+from gray walls and a wrong block and recovers 16 numbers (white, red, green albedos,
+`kd`, `ks` RGB, exponent) from the image: the target uses another key and more
+samples per pixel than the fit. Pixels that see the area light are left out
+(`scenes.cornell_light_free_pixels`): their anti-aliasing noise dwarfs everything.
+
+- *Stage 1, Levenberg-Marquardt on a fixed key* (common random numbers,
+  `Scene.with_frozen_sampling()` so the objective is smooth): converges in a few
+  tens of steps, to the minimizer of `||I(θ, ξ0) - T||²`, which is **biased**: the
+  squared noise of the fixed render grows with the albedos (`I = ρ X`), and the
+  minimizer is pulled down by about `1 / (1 + CV²)` (regression dilution; `CV` the
+  pixels' relative standard error). Shown in the plot; it is 5-30 % at 16 spp.
+- *Stage 2, BFGS on the decorrelated objective* `(1/n) Σ (I(θ, ξa) - T)(I(θ, ξb) - T)`
+  with two fixed independent keys, from stage 1's result: its expectation is
+  `||E I(θ) - T||²` exactly, so the dilution is gone and what remains is the
+  fluctuation of the estimate, the **noise floor**, predicted at the answer by the
+  linearization `Cov θ ≈ H⁻¹ Jᵀ W Σ W J H⁻¹` (`J` the image Jacobian, `W` the pixel
+  mask, `Σ` the pixel variance `Var_fit / (2 FIT_SPP) + Var_target / TARGET_SPP`).
+
+**(2) BRDF space.** Phong and Blinn-Phong fitted (`mcrender.inverse.fit_brdf`,
+Levenberg-Marquardt on `f cos θ_i` over a stratified grid of direction pairs) to a
+tabulated BRDF in MERL's layout: a MERL file if `--merl PATH` is given, otherwise a
+synthetic "measured" glossy paint that neither model contains: Lambert plus a GGX
+(Trowbridge-Reitz) microfacet lobe with Smith shadowing and Schlick's Fresnel,
+tabulated with `tabulate_merl` into a `Measured`. Both plain (`compression=None`) and
+cube-root-compressed fits; polar plots of `f cos θ_i` in the plane of incidence
+for a few `θ_o` show where the models fall short (the Fresnel rise and the long tail).
+
+What it shows (full run: 64x64, `PathTracer(max_depth=3)`, fit 16 spp, target 256 spp;
+about 5 minutes on 2 CPU cores): Levenberg-Marquardt converges in 30 steps to a
+fixed-key optimum 4-58 % off (white -10 to -13 %, the red wall's dark channels +28 to
++32 %: the dilution bias, of either sign once parameters are coupled). Decorrelated
+BFGS (126 steps) brings white to 0.5 %, red to 1.9 %, green to 4.4 % and the block to
+`kd` -7 to -12 %, `ks` +4 to +16 %, exponent -9 %: every error within 2.7 σ of the
+predicted noise floor (walls 1.2-2.7 %, block 4-8 %). So the 2 % goal is met for the
+white and red walls only; the floor falls as `1 / sqrt(pixels × spp)`, and the block
+would need about 16 times the samples. In BRDF space neither model has the GGX paint's
+Fresnel rise at grazing angles: relative RMS errors of `f cos θ_i` 0.47 (Blinn-Phong)
+to 0.72 (Phong); the cube root trades the grazing lobe for the normal-incidence peak.
+
+    python experiments/fit_brdf.py [--quick] [--out results] [--merl PATH]
+
+writes `fit_brdf_image.png` (loss and relative parameter error vs iteration; start,
+fitted and target images), `fit_brdf_image.csv` (one row per iteration),
+`fit_brdf_summary.csv` (per parameter: truth, start, both stages, noise floor),
+`fit_brdf_lobes.png` and `fit_brdf_lobes.csv` (the BRDF-space fits).
+"""
+
+import sys
+import time
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.ticker import MaxNLocator
+
+sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
+from _common import parse_args, write_csv  # noqa: E402
+
+import mcrender  # noqa: E402
+from mcrender import scenes  # noqa: E402
+from mcrender.bsdf import (  # noqa: E402
+    MERL_RESOLUTION,
+    BlinnPhong,
+    Lambert,
+    Measured,
+    Phong,
+    read_merl,
+    tabulate_merl,
+)
+from mcrender.emitters import PointLights  # noqa: E402
+from mcrender.image import tonemap  # noqa: E402
+from mcrender.integrators import DirectLighting, PathTracer  # noqa: E402
+from mcrender.inverse import (  # noqa: E402
+    brdf_directions,
+    fit,
+    fit_brdf,
+    log_positive,
+    unit_interval,
+)
+
+# --------------------------------------------------------------------------- (1) image space
+
+TRUTH = {
+    "white": np.array([0.725, 0.71, 0.68]),
+    "red": np.array([0.63, 0.065, 0.05]),
+    "green": np.array([0.14, 0.45, 0.091]),
+    "kd": np.array([0.3, 0.25, 0.2]),
+    "ks": np.array([0.4, 0.4, 0.4]),
+    "exponent": np.array(40.0),
+}
+START = {
+    "white": np.full(3, 0.5),
+    "red": np.full(3, 0.5),
+    "green": np.full(3, 0.5),
+    "kd": np.full(3, 0.5),
+    "ks": np.full(3, 0.2),
+    "exponent": np.array(10.0),
+}
+CONSTRAINTS = {k: (log_positive if k == "exponent" else unit_interval) for k in TRUTH}
+# In front of the open box, right of the camera: mirrors into the camera at the left part
+# of the tall block's front face. 0.06 W/sr: about the ceiling light's power (light
+# selection by power then picks either about equally often).
+FLASH_POSITION, FLASH_INTENSITY = (0.03, 0.15, -0.45), 0.06
+# Both blocks share the Phong material (one id, named after the first mesh using it). The
+# tall block's front face shows the highlight, but it spans too few lobe widths to tell
+# `kd` from the lobe's flat top (`cos^r α ≈ 1 - r α² / 2` leaves two combinations of
+# three numbers); the short block's faces see the flash far off the lobe: diffuse only.
+MATERIALS = {"white": "floor", "red": "left_wall", "green": "right_wall", "block": "short_block"}
+
+
+def as_jax(params: dict) -> dict:
+    return {k: jnp.asarray(v, jnp.float32) for k, v in params.items()}
+
+
+def build_box(resolution) -> mcrender.Scene:
+    """The Cornell box with Phong blocks (the truth) and the flash point light."""
+    truth = TRUTH
+    block = Phong(truth["kd"], truth["ks"], truth["exponent"])
+    flash = PointLights(FLASH_POSITION, FLASH_INTENSITY)
+    return scenes.cornell_box(resolution, tall_block=block, short_block=block, emitters=[flash])
+
+
+def with_params(box: mcrender.Scene, p: dict) -> mcrender.Scene:
+    """`box` with the walls' albedos and the block's Phong parameters replaced (traceable)."""
+    ids = [box.materials.names.index(MATERIALS[k]) for k in ("white", "red", "green", "block")]
+    new = (
+        Lambert(p["white"]),
+        Lambert(p["red"]),
+        Lambert(p["green"]),
+        Phong(p["kd"], p["ks"], p["exponent"]),
+    )
+    return eqx.tree_at(lambda s: tuple(s.materials.bsdfs[i] for i in ids), box, new)
+
+
+def relative_errors(p: dict) -> dict:
+    """Per parameter group, the largest relative error over its channels."""
+    return {k: float(np.max(np.abs(np.asarray(p[k]) / TRUTH[k] - 1.0))) for k in TRUTH}
+
+
+def flatten(p: dict) -> np.ndarray:
+    return np.concatenate([np.ravel(np.asarray(p[k], np.float64)) for k in TRUTH])
+
+
+def component_names() -> list[str]:
+    return [
+        f"{k}_{c}" if np.ndim(TRUTH[k]) else k for k in TRUTH for c in "rgb"[: np.size(TRUTH[k])]
+    ]
+
+
+def noise_floor(image_fn, params, key, pixel_variance, mask) -> np.ndarray:
+    """Standard deviations of the fitted parameters from the linearization at `params`.
+
+    For the decorrelated estimating equation `Jᵀ W (I - T) = 0` (both renders'
+    Jacobians averaged), `δθ = -H⁻¹ Jᵀ W ε` with `H = Jᵀ W J` and `ε` the pixel noise,
+    so `Cov θ = H⁻¹ Jᵀ W Σ W J H⁻¹` with `Σ = diag(pixel_variance)`.
+    """
+    jac = jax.jit(jax.jacfwd(image_fn))(as_jax(params), key)
+    J = np.concatenate(
+        [np.asarray(jac[k], np.float64).reshape(mask.size, -1) for k in TRUTH], axis=1
+    )
+    w = np.ravel(mask).astype(np.float64)
+    H = J.T @ (w[:, None] * J)
+    M = J.T @ ((w * w * np.ravel(pixel_variance))[:, None] * J)
+    H_inv = np.linalg.pinv(H)
+    return np.sqrt(np.diag(H_inv @ M @ H_inv))
+
+
+def fit_image(args):
+    quick = args.quick
+    resolution = (16, 16) if quick else (64, 64)
+    fit_spp, target_spp = (4, 16) if quick else (16, 256)
+    integrator = DirectLighting(strategy="light") if quick else PathTracer(max_depth=3)
+    lm_steps, bfgs_steps = (8, 8) if quick else (40, 150)
+    key = jax.random.key(args.seed)
+    k_target, k_lm, k_decorrelated, k_floor = (jax.random.fold_in(key, i) for i in range(4))
+
+    box = build_box(resolution)
+    mask = scenes.cornell_light_free_pixels(box.camera)[..., None].astype(np.float32)
+    mask = np.broadcast_to(mask, (*mask.shape[:2], 3))
+    t0 = time.perf_counter()
+    target = mcrender.render(box, integrator, spp=target_spp, key=k_target)
+    print(f"target: {target_spp} spp in {time.perf_counter() - t0:.1f} s")
+
+    # Sampling frozen at the start guess: with a fixed key the render is then a smooth
+    # function of the parameters, and its autodiff Jacobian exact.
+    base = with_params(box, as_jax(START)).with_frozen_sampling()
+
+    def image_fn(p, k):
+        return mcrender.render(with_params(base, p), integrator, spp=fit_spp, key=k).image
+
+    def progress(stage):
+        def callback(step, p, loss):
+            if step % 5 == 0:
+                errors = " ".join(f"{k} {e:6.1%}" for k, e in relative_errors(p).items())
+                print(f"  {stage} {step:3d}  loss {loss:.4e}  {errors}", flush=True)
+
+        return callback
+
+    common = dict(constraints=CONSTRAINTS, pixel_weight=mask)
+    lm = fit(
+        image_fn,
+        START,
+        target.image,
+        key=k_lm,
+        max_steps=lm_steps,
+        **common,
+        callback=progress("LM"),
+    )
+    print(f"LM: {lm.num_steps} steps, {lm.seconds:.1f} s, {lm.message}")
+    dec = fit(
+        image_fn,
+        lm.params,
+        target.image,
+        key=k_decorrelated,
+        method="bfgs",
+        decorrelate=True,
+        max_steps=bfgs_steps,
+        **common,
+        callback=progress("BFGS"),
+    )
+    print(f"decorrelated BFGS: {dec.num_steps} steps, {dec.seconds:.1f} s, {dec.message}")
+
+    # The noise floor at the answer: the per-pixel variance of the fit's renders (at
+    # the truth, from a host render) and of the target.
+    fit_var = mcrender.render(box, integrator, spp=fit_spp, key=k_floor).variance / fit_spp
+    pixel_var = fit_var / 2.0 + target.variance / target_spp
+    sigma = noise_floor(image_fn, dec.params, k_floor, pixel_var, mask)
+
+    images = {
+        "start": mcrender.render(
+            with_params(box, as_jax(START)), integrator, spp=target_spp, key=k_floor
+        ).image,
+        "fitted": mcrender.render(
+            with_params(box, as_jax(dec.params)), integrator, spp=target_spp, key=k_floor
+        ).image,
+        "target": target.image,
+    }
+    return dict(
+        lm=lm,
+        dec=dec,
+        sigma=sigma,
+        images=images,
+        spp=(fit_spp, target_spp),
+        resolution=resolution,
+        integrator=integrator,
+    )
+
+
+def image_rows(result) -> list[dict]:
+    rows = []
+    names = component_names()
+    for stage, r in (("levenberg_marquardt", result["lm"]), ("decorrelated_bfgs", result["dec"])):
+        for step in range(r.num_steps + 1):
+            p = {k: r.history[k][step] for k in TRUTH}
+            row = dict(stage=stage, step=step, loss=r.loss[step])
+            row.update(dict(zip(names, flatten(p), strict=True)))
+            row.update({f"relerr_{k}": e for k, e in relative_errors(p).items()})
+            rows.append(row)
+    return rows
+
+
+def summary_rows(result) -> list[dict]:
+    truth, start = flatten(TRUTH), flatten(START)
+    lm, dec = flatten(result["lm"].params), flatten(result["dec"].params)
+    sigma = result["sigma"]
+    rows = []
+    for i, name in enumerate(component_names()):
+        rows.append(
+            dict(
+                parameter=name,
+                truth=truth[i],
+                start=start[i],
+                levenberg_marquardt=lm[i],
+                decorrelated_bfgs=dec[i],
+                relerr_lm=lm[i] / truth[i] - 1.0,
+                relerr_final=dec[i] / truth[i] - 1.0,
+                noise_floor_sd=sigma[i],
+                relative_noise_floor=sigma[i] / truth[i],
+                z=(dec[i] - truth[i]) / sigma[i] if sigma[i] > 0 else float("nan"),
+            )
+        )
+    return rows
+
+
+def _describe(integrator) -> str:
+    depth = getattr(integrator, "max_depth", None)
+    return type(integrator).__name__ + ("" if depth is None else f"(max_depth={depth})")
+
+
+def plot_image_fit(result, path):
+    lm, dec = result["lm"], result["dec"]
+    fig = plt.figure(figsize=(15, 8.5), constrained_layout=True)
+    grid = fig.add_gridspec(2, 3)
+    ax_loss, ax_err = fig.add_subplot(grid[0, 0]), fig.add_subplot(grid[0, 1:])
+    offset = lm.num_steps
+    steps_lm = np.arange(lm.num_steps + 1)
+    steps_dec = offset + np.arange(dec.num_steps + 1)
+    ax_loss.plot(steps_lm, lm.loss, "C0", label="LM, fixed key: $\\|I(θ,ξ_0)-T\\|^2/n$")
+    ax_loss.plot(steps_dec, dec.loss, "C3", label="BFGS, decorrelated: $(I_a-T)\\cdot(I_b-T)/n$")
+    # The decorrelated loss estimates ||E I - T||² / n without bias: it can dip below 0.
+    ax_loss.set_yscale("symlog", linthresh=1e-6)
+    ax_loss.axvline(offset, color="k", lw=0.6, ls=":")
+    ax_loss.set(xlabel="solver step", ylabel="loss (symlog)", title="loss (light pixels masked)")
+    ax_loss.legend(fontsize=8)
+    ax_loss.grid(True, which="both", alpha=0.3)
+    relative_floor = np.abs(result["sigma"]) / np.abs(flatten(TRUTH))
+    start = 0
+    for j, k in enumerate(TRUTH):
+        for r, steps in ((lm, steps_lm), (dec, steps_dec)):
+            values = np.asarray(r.history[k]).reshape(r.num_steps + 1, -1)
+            errors = np.max(np.abs(values / np.ravel(TRUTH[k]) - 1.0), axis=1)
+            ax_err.semilogy(steps, errors, color=f"C{j}", label=k if r is lm else None)
+        size = np.size(TRUTH[k])
+        floor = np.max(relative_floor[start : start + size])  # the group's worst channel
+        start += size
+        ax_err.axhline(floor, color=f"C{j}", lw=0.8, ls=":")
+    ax_err.axhline(0.02, color="k", lw=0.8, ls="--", label="2 %")
+    ax_err.plot([], [], color="gray", lw=0.8, ls=":", label="noise floor (1σ, worst channel)")
+    ax_err.axvline(offset, color="k", lw=0.6, ls=":")
+    ax_err.set(
+        xlabel="solver step (LM, then decorrelated BFGS)",
+        ylabel="max relative error over RGB",
+        title="parameter errors",
+    )
+    ax_err.legend(fontsize=8, ncol=3)
+    ax_err.grid(True, which="both", alpha=0.3)
+    fit_spp, target_spp = result["spp"]
+    for j, name in enumerate(("start", "fitted", "target")):
+        ax = fig.add_subplot(grid[1, j])
+        ax.imshow(tonemap(result["images"][name]), interpolation="nearest")
+        ax.set_title(f"{name} ({target_spp} spp)")
+        ax.axis("off")
+    fig.suptitle(
+        f"Cornell box materials from one image ({result['resolution'][0]}x"
+        f"{result['resolution'][1]}, {_describe(result['integrator'])}): fit renders "
+        f"{fit_spp} spp, target {target_spp} spp with another key"
+    )
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+# --------------------------------------------------------------------------- (2) BRDF space
+
+PAINT = dict(kd=np.array([0.05, 0.15, 0.35]), alpha=0.2, f0=0.05)
+"""The synthetic measured material: blue paint, GGX roughness 0.2, Schlick F0 = 0.05."""
+
+
+def ggx_paint(wi, wo):
+    """Lambert `kd / π` + `F(θ_d) D(h) G(wi, wo) / (4 cos θ_i cos θ_o)`: GGX, Smith, Schlick.
+
+    `D(h) = α² / (π cos⁴θ_h (α² + tan²θ_h)²)`, the separable Smith
+    `G = G1(wi) G1(wo)` with `G1(w) = 2 / (1 + sqrt(1 + α² tan²θ))`, and
+    `F = F0 + (1 - F0)(1 - wi·h)⁵` (Walter et al. 2007; Schlick 1994).
+    """
+    a2 = PAINT["alpha"] ** 2
+    cos_i, cos_o = jnp.maximum(wi[2], 1e-6), jnp.maximum(wo[2], 1e-6)
+    h = wi + wo
+    h = h / jnp.linalg.norm(h)
+    cos_h2 = jnp.maximum(h[2], 1e-6) ** 2
+    d = a2 / (jnp.pi * (cos_h2 * (a2 - 1.0) + 1.0) ** 2)
+
+    def g1(c):
+        return 2.0 / (1.0 + jnp.sqrt(1.0 + a2 * (1.0 - c * c) / (c * c)))
+
+    fresnel = PAINT["f0"] + (1.0 - PAINT["f0"]) * (1.0 - jnp.clip(wi @ h, 0.0, 1.0)) ** 5
+    specular = fresnel * d * g1(cos_i) * g1(cos_o) / (4.0 * cos_i * cos_o)
+    return jnp.asarray(PAINT["kd"], jnp.float32) / jnp.pi + specular
+
+
+def measured_material(args):
+    """`(Measured, description)`: the MERL file if given, else the tabulated GGX paint."""
+    if args.merl is not None:
+        return Measured(read_merl(args.merl), sampling_resolution=(2, 4, 4)), str(args.merl)
+    resolution = (45, 45, 90) if args.quick else MERL_RESOLUTION
+    table = tabulate_merl(ggx_paint, resolution)
+    return Measured(table, sampling_resolution=(2, 4, 4)), f"GGX paint, table {resolution}"
+
+
+def relative_rms(model, measured, n_theta, n_phi) -> float:
+    """`sqrt(Σ q |Δ(f cos)|² / Σ q |f cos|²)` over the fit's direction pairs."""
+    wi, wo, q = brdf_directions(n_theta, n_phi)
+    fm = jax.vmap(model.eval)(wi, wo) * wi[:, 2:3]
+    fd = jax.vmap(measured.eval)(wi, wo) * wi[:, 2:3]
+    return float(jnp.sqrt(jnp.sum(q[:, None] * (fm - fd) ** 2) / jnp.sum(q[:, None] * fd**2)))
+
+
+def fit_lobes(args):
+    measured, description = measured_material(args)
+    n_theta, n_phi = (8, 16) if args.quick else (16, 32)
+    fits = {}
+    for cls in (Phong, BlinnPhong):
+        for compression in (None, "cbrt"):
+            r = fit_brdf(cls, measured, compression=compression, n_theta=n_theta, n_phi=n_phi)
+            fits[cls.__name__, compression] = r
+            p = r.params
+            print(
+                f"{cls.__name__:10s} {str(compression):5s} kd {np.round(np.asarray(p.kd), 3)} "
+                f"ks {np.round(np.asarray(p.ks), 3)} exponent {float(p.exponent):7.2f}  "
+                f"rel. RMS error {relative_rms(p, measured, n_theta, n_phi):.3f}  "
+                f"{r.num_steps} steps {r.seconds:.1f} s"
+            )
+    return dict(measured=measured, description=description, fits=fits, grid=(n_theta, n_phi))
+
+
+def lobe_rows(result) -> list[dict]:
+    rows = []
+    for (name, compression), r in result["fits"].items():
+        p = r.params
+        rows.append(
+            dict(
+                model=name,
+                compression=str(compression),
+                kd_r=float(p.kd[0]),
+                kd_g=float(p.kd[1]),
+                kd_b=float(p.kd[2]),
+                ks_r=float(p.ks[0]),
+                ks_g=float(p.ks[1]),
+                ks_b=float(p.ks[2]),
+                exponent=float(p.exponent),
+                loss=r.loss[-1],
+                relative_rms_error=relative_rms(p, result["measured"], *result["grid"]),
+                steps=r.num_steps,
+                seconds=r.seconds,
+            )
+        )
+    return rows
+
+
+def plane_of_incidence(bsdf, theta_o, channel):
+    """`f(wi, wo) cos θ_i` for `wi` over the plane of incidence of `wo` at `θ_o`.
+
+    `wi = (-sin t, 0, cos t)`, `t ∈ (-90°, 90°)`: the mirror direction of `wo` is at
+    `t = θ_o`, the viewer at `t = -θ_o`.
+    """
+    t = np.linspace(-0.5 * np.pi + 1e-3, 0.5 * np.pi - 1e-3, 361)
+    wi = jnp.asarray(np.stack([-np.sin(t), np.zeros_like(t), np.cos(t)], -1), jnp.float32)
+    wo = jnp.broadcast_to(
+        jnp.asarray([np.sin(theta_o), 0.0, np.cos(theta_o)], jnp.float32), wi.shape
+    )
+    values = jax.vmap(bsdf.eval)(wi, wo)[:, channel] * wi[:, 2]
+    return t, np.asarray(values)
+
+
+def plot_lobes(result, path):
+    thetas = (0.0, 30.0, 60.0, 75.0)
+    fig, axes = plt.subplots(
+        2,
+        len(thetas),
+        figsize=(16, 7.5),
+        subplot_kw=dict(projection="polar"),
+        constrained_layout=True,
+    )
+    styles = {
+        ("Phong", "None"): ("C0", "-"),
+        ("Phong", "cbrt"): ("C0", "--"),
+        ("BlinnPhong", "None"): ("C3", "-"),
+        ("BlinnPhong", "cbrt"): ("C3", "--"),
+    }
+    for row, channel in enumerate((2, 0)):
+        for ax, theta_o in zip(axes[row], thetas, strict=True):
+            t, data = plane_of_incidence(result["measured"], np.radians(theta_o), channel)
+            ax.plot(t, data, "k", lw=2.2, label="measured")
+            for (name, compression), r in result["fits"].items():
+                color, ls = styles[name, str(compression)]
+                _, v = plane_of_incidence(r.params, np.radians(theta_o), channel)
+                ax.plot(
+                    t, v, color=color, ls=ls, lw=1.2, label=f"{name}, compression={compression}"
+                )
+            ax.plot([-np.radians(theta_o)] * 2, [0, data.max()], color="gray", lw=0.8)
+            ax.set_theta_zero_location("N")
+            ax.set_theta_direction(-1)
+            ax.set_thetamin(-90)
+            ax.set_thetamax(90)
+            ax.yaxis.set_major_locator(MaxNLocator(3))
+            ax.tick_params(labelsize=7)
+            ax.set_title(f"θ_o = {theta_o:.0f}°, {'RGB'[channel]} channel", fontsize=10)
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=5, fontsize=9)
+    fig.suptitle(
+        f"f cos θ_i in the plane of incidence, {result['description']}: θ_i on the angle axis, "
+        "positive on the mirror side (gray line: the viewer at -θ_o)"
+    )
+    fig.get_layout_engine().set(rect=(0, 0.06, 1, 0.94))
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+# --------------------------------------------------------------------------- main
+
+
+def main(argv=None):
+    import argparse
+
+    extra = argparse.ArgumentParser(add_help=False)
+    extra.add_argument("--merl", default=None, help="a MERL .binary file to fit (part 2)")
+    known, rest = extra.parse_known_args(argv)
+    args = parse_args(__doc__.splitlines()[0], rest)
+    args.merl = known.merl
+
+    lobes = fit_lobes(args)
+    write_csv(args.out / "fit_brdf_lobes.csv", lobe_rows(lobes))
+    plot_lobes(lobes, args.out / "fit_brdf_lobes.png")
+
+    image = fit_image(args)
+    write_csv(args.out / "fit_brdf_image.csv", image_rows(image))
+    summary = summary_rows(image)
+    write_csv(args.out / "fit_brdf_summary.csv", summary)
+    plot_image_fit(image, args.out / "fit_brdf_image.png")
+    print(
+        f"{'parameter':10s} {'truth':>8s} {'LM':>8s} {'final':>8s} {'err LM':>8s} "
+        f"{'err':>8s} {'floor':>8s} {'z':>6s}"
+    )
+    for r in summary:
+        print(
+            f"{r['parameter']:10s} {r['truth']:8.4f} {r['levenberg_marquardt']:8.4f} "
+            f"{r['decorrelated_bfgs']:8.4f} {r['relerr_lm']:8.1%} {r['relerr_final']:8.1%} "
+            f"{r['relative_noise_floor']:8.1%} {r['z']:6.2f}"
+        )
+    return {"image": image, "lobes": lobes, "summary": summary}
+
+
+if __name__ == "__main__":
+    main()
