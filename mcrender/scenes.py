@@ -149,6 +149,7 @@ def cornell_box(
     short_block: AbstractBSDF | None = None,
     tall_block: AbstractBSDF | None = None,
     emitters: Sequence[PointLights | ConstantSky] = (),
+    extra_meshes: Sequence[Mesh] = (),
 ) -> Scene:
     """The Cornell box from the published measured data, in metres (module docstring).
 
@@ -165,6 +166,8 @@ def cornell_box(
     - `short_block`, `tall_block`: BSDFs for the blocks (default: the white Lambert),
       e.g. a `Phong` tall block for material fitting.
     - `emitters`: extra point lights or a sky (the box is open towards the camera).
+    - `extra_meshes`: more `Mesh`es in the box (metres), e.g. a Phong sphere; their
+      materials come after the blocks' (before the light's).
 
     **Returns:**
 
@@ -189,6 +192,7 @@ def cornell_box(
         center = quads.reshape(-1, 3).mean(axis=0)
         v, f = _quads_to_mesh(quads, lambda c, n, center=center: float(np.dot(n, c - center)))
         meshes.append(Mesh(v * mm, f, material=white if material is None else material, name=part))
+    meshes.extend(extra_meshes)
     light = np.asarray(CORNELL_BOX_DATA_MM["light"])
     light[..., 1] = CORNELL_LIGHT_Y_MM
     v, f = _quads_to_mesh(light, lambda c, n: -n[1])
