@@ -1,16 +1,19 @@
 r"""Fitting materials: a Cornell box from its image alone, and analytic BRDFs to a measured one.
 
 **(1) Image space.** A target Cornell box is rendered with the published wall albedos
-and Phong blocks (one material, `kd`, `ks`, exponent 40), lit by the ceiling light and
-by a small "flash" point light in front of the box, placed so that the tall block's
-highlight faces the camera (the ceiling light alone reaches the front faces only at
-grazing angles, and no highlight of it is visible: the exponent would be barely
-constrained). The short block's faces see the flash far off the lobe and pin down
-`kd`, which the highlight alone confuses with the lobe's flat top. The fit starts
-from gray walls and a wrong block and recovers 16 numbers (white, red, green albedos,
-`kd`, `ks` RGB, exponent) from the image: the target uses another key and more
-samples per pixel than the fit. Pixels that see the area light are left out
-(`scenes.cornell_light_free_pixels`): their anti-aliasing noise dwarfs everything.
+(white Lambert blocks) and a Phong sphere on the floor (`kd`, `ks`, exponent 20), lit
+by the ceiling light and by a strong "flash" point light above the camera. A sphere
+shows the whole lobe over a continuum of normals: the flash's highlight on its front
+draws `cos^r α` out to the diffuse-only limb, so `kd`, `ks` and the exponent leave
+distinct marks (the flat faces of Phong blocks showed too little of the lobe to tell
+them apart). The flash, about 20 times the ceiling light's power, makes the image
+mostly point-lit, whose next-event estimate is exact: the noise that remains comes
+from the ceiling light and the bounces, and the dark channels of the colored walls
+(0.05-0.14) are measured well enough. The fit starts from gray walls and a wrong
+sphere and recovers 16 numbers (white, red, green albedos, `kd`, `ks` RGB, exponent)
+from the image: the target uses another key and more samples per pixel than the fit.
+Pixels that see the area light are left out (`scenes.cornell_light_free_pixels`):
+their anti-aliasing noise dwarfs everything.
 
 - *Stage 1, Levenberg-Marquardt on a fixed key* (common random numbers,
   `Scene.with_frozen_sampling()` so the objective is smooth): converges in a few
@@ -34,15 +37,15 @@ tabulated with `tabulate_merl` into a `Measured`. Both plain (`compression=None`
 cube-root-compressed fits; polar plots of `f cos θ_i` in the plane of incidence
 for a few `θ_o` show where the models fall short (the Fresnel rise and the long tail).
 
-What it shows (full run: 64x64, `PathTracer(max_depth=3)`, fit 16 spp, target 256 spp;
-about 5 minutes on 2 CPU cores): Levenberg-Marquardt converges in 30 steps to a
-fixed-key optimum 4-58 % off (white -10 to -13 %, the red wall's dark channels +28 to
-+32 %: the dilution bias, of either sign once parameters are coupled). Decorrelated
-BFGS (126 steps) brings white to 0.5 %, red to 1.9 %, green to 4.4 % and the block to
-`kd` -7 to -12 %, `ks` +4 to +16 %, exponent -9 %: every error within 2.7 σ of the
-predicted noise floor (walls 1.2-2.7 %, block 4-8 %). So the 2 % goal is met for the
-white and red walls only; the floor falls as `1 / sqrt(pixels × spp)`, and the block
-would need about 16 times the samples. In BRDF space neither model has the GGX paint's
+What it shows (full run: 64x64, `PathTracer(max_depth=3)`, fit 24 spp, target 256 spp;
+about 5 minutes on 2 CPU cores): Levenberg-Marquardt stops at its 40 steps on a
+fixed-key optimum 0.1-22 % off (the red wall's blue +22 %, its red -7 %, white -0.7 to
+-2.2 %: the dilution bias, of either sign once parameters are coupled). Decorrelated
+BFGS (78 steps, converged) brings every parameter under 2 %: white 0.4-0.6 %, red
+0.2-1.4 %, green 0.0-0.2 %, the sphere's `kd` 0.8-1.3 %, `ks` 0.7-0.9 %, exponent
+0.8 %, each within 2.4 σ of the predicted noise floor (walls 0.2-1.2 %, sphere
+0.6-1.0 %; the largest z, 2.2-2.4, are white's, whose floor of 0.2-0.3 % is the
+smallest). In BRDF space neither model has the GGX paint's
 Fresnel rise at grazing angles: relative RMS errors of `f cos θ_i` 0.47 (Blinn-Phong)
 to 0.72 (Phong); the cube root trades the grazing lobe for the normal-incidence peak.
 
@@ -97,7 +100,7 @@ TRUTH = {
     "green": np.array([0.14, 0.45, 0.091]),
     "kd": np.array([0.3, 0.25, 0.2]),
     "ks": np.array([0.4, 0.4, 0.4]),
-    "exponent": np.array(40.0),
+    "exponent": np.array(20.0),
 }
 START = {
     "white": np.full(3, 0.5),
@@ -108,32 +111,42 @@ START = {
     "exponent": np.array(10.0),
 }
 CONSTRAINTS = {k: (log_positive if k == "exponent" else unit_interval) for k in TRUTH}
-# In front of the open box, right of the camera: mirrors into the camera at the left part
-# of the tall block's front face. 0.06 W/sr: about the ceiling light's power (light
-# selection by power then picks either about equally often).
-FLASH_POSITION, FLASH_INTENSITY = (0.03, 0.15, -0.45), 0.06
-# Both blocks share the Phong material (one id, named after the first mesh using it). The
-# tall block's front face shows the highlight, but it spans too few lobe widths to tell
-# `kd` from the lobe's flat top (`cos^r α ≈ 1 - r α² / 2` leaves two combinations of
-# three numbers); the short block's faces see the flash far off the lobe: diffuse only.
-MATERIALS = {"white": "floor", "red": "left_wall", "green": "right_wall", "block": "short_block"}
+# A Phong sphere on the floor, in front of the tall block and right of the short one:
+# its normals sweep the whole lobe, from the highlights (of the ceiling light near the
+# top, of the flash in front) out to the diffuse-only limb, so `kd`, `ks` and the
+# exponent leave distinct marks on the image. Both blocks are white Lambert.
+SPHERE_CENTER, SPHERE_RADIUS, SPHERE_SUBDIVISIONS = (0.42, 0.13, 0.1), 0.13, 8
+# A flash above the camera, about 20 times the ceiling light's power: the image is then
+# lit mostly by a point light, whose next-event estimate is exact (the noise left comes
+# from the ceiling light and the bounces), and its highlight on the sphere's front
+# draws the lobe `cos^r α` over the sphere's normals.
+FLASH_POSITION, FLASH_INTENSITY = (0.278, 0.45, -0.6), 5.0
+MATERIALS = {"white": "floor", "red": "left_wall", "green": "right_wall", "sphere": "sphere"}
 
 
 def as_jax(params: dict) -> dict:
     return {k: jnp.asarray(v, jnp.float32) for k, v in params.items()}
 
 
+def phong_sphere(material) -> mcrender.Mesh:
+    """The smooth-shaded geodesic sphere (vertex normals: the unit sphere's positions)."""
+    v, f = mcrender.geometry.meshes.geodesic_sphere(SPHERE_SUBDIVISIONS)
+    v = v / np.linalg.norm(v, axis=1, keepdims=True)
+    center = np.asarray(SPHERE_CENTER)
+    return mcrender.Mesh(v * SPHERE_RADIUS + center, f, material=material, normals=v, name="sphere")
+
+
 def build_box(resolution) -> mcrender.Scene:
-    """The Cornell box with Phong blocks (the truth) and the flash point light."""
+    """The Cornell box with the Phong sphere (the truth) and the flash point light."""
     truth = TRUTH
-    block = Phong(truth["kd"], truth["ks"], truth["exponent"])
+    sphere = phong_sphere(Phong(truth["kd"], truth["ks"], truth["exponent"]))
     flash = PointLights(FLASH_POSITION, FLASH_INTENSITY)
-    return scenes.cornell_box(resolution, tall_block=block, short_block=block, emitters=[flash])
+    return scenes.cornell_box(resolution, extra_meshes=[sphere], emitters=[flash])
 
 
 def with_params(box: mcrender.Scene, p: dict) -> mcrender.Scene:
-    """`box` with the walls' albedos and the block's Phong parameters replaced (traceable)."""
-    ids = [box.materials.names.index(MATERIALS[k]) for k in ("white", "red", "green", "block")]
+    """`box` with the walls' albedos and the sphere's Phong parameters replaced (traceable)."""
+    ids = [box.materials.names.index(MATERIALS[k]) for k in ("white", "red", "green", "sphere")]
     new = (
         Lambert(p["white"]),
         Lambert(p["red"]),
@@ -179,9 +192,9 @@ def noise_floor(image_fn, params, key, pixel_variance, mask) -> np.ndarray:
 def fit_image(args):
     quick = args.quick
     resolution = (16, 16) if quick else (64, 64)
-    fit_spp, target_spp = (4, 16) if quick else (16, 256)
+    fit_spp, target_spp = (4, 16) if quick else (24, 256)
     integrator = DirectLighting(strategy="light") if quick else PathTracer(max_depth=3)
-    lm_steps, bfgs_steps = (8, 8) if quick else (40, 150)
+    lm_steps, bfgs_steps = (12, 4) if quick else (40, 150)
     key = jax.random.key(args.seed)
     k_target, k_lm, k_decorrelated, k_floor = (jax.random.fold_in(key, i) for i in range(4))
 
@@ -338,7 +351,7 @@ def plot_image_fit(result, path):
     fit_spp, target_spp = result["spp"]
     for j, name in enumerate(("start", "fitted", "target")):
         ax = fig.add_subplot(grid[1, j])
-        ax.imshow(tonemap(result["images"][name]), interpolation="nearest")
+        ax.imshow(tonemap(result["images"][name], exposure=0.5), interpolation="nearest")
         ax.set_title(f"{name} ({target_spp} spp)")
         ax.axis("off")
     fig.suptitle(
