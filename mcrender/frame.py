@@ -32,6 +32,12 @@ def safe_sqrt(x: Float[Array, "..."]) -> Float[Array, "..."]:
     return jnp.where(positive, jnp.sqrt(jnp.where(positive, x, 1.0)), 0.0)
 
 
+def safe_divide(x: Float[Array, "..."], y: Float[Array, "..."]) -> Float[Array, "..."]:
+    """`x / y` where `y > 0`, else 0, with finite gradients (double-`where`)."""
+    positive = y > 0
+    return jnp.where(positive, x / jnp.where(positive, y, 1.0), 0.0)
+
+
 def length(v: Float[Array, "... 3"]) -> Float[Array, "..."]:
     """Euclidean length, with a finite gradient at the zero vector."""
     return safe_sqrt(dot(v, v))

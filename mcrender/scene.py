@@ -48,7 +48,7 @@ import numpy as np
 
 from mcrender import geometry
 from mcrender._typing import RGB, Array, Bool, Float, Int, Scalar, Vec3
-from mcrender.bsdf import AbstractBSDF, Dielectric, Lambert
+from mcrender.bsdf import AbstractBSDF, Dielectric, Lambert, detached_sample
 from mcrender.camera import Camera
 from mcrender.emitters import AreaLights, ConstantSky, Emitters, LightSample, PointLights
 from mcrender.frame import dot, safe_normalize, to_local, to_world
@@ -143,15 +143,11 @@ class MaterialTable(eqx.Module):
     a traced int32 `material_id` (clipped to `[0, K)`) and work in the local shading
     frame (normal `+z`, both directions pointing away), for one sample.
 
-    **Differentiable sampling.** Directions are drawn, and pdfs evaluated, with the
-    parameters *detached* (`stop_gradient`), and the sample's weight is recomputed from
-    `eval`: for `ω ~ p_{θ0}` the estimator `f_θ(ω) |cos θ_i| / p_{θ0}(ω)` has the
-    expectation `∫ f_θ |cos θ_i| dω` for every `θ`, so its derivative at `θ = θ0` is an
-    unbiased estimate of the integral's derivative, and the path's geometry (hence its
-    visibility) does not move with `θ`. Differentiating through the sampler instead (a
-    moved direction, the lobe choice `u < p_s(θ)`) is biased (1.46x on a glossy
-    plate, `tests/test_direct.py`). Delta BSDFs (`eval` = 0) keep the sampler's weight;
-    their directions do not depend on the parameters that scale them.
+    **Differentiable sampling.** `sample` draws directions, and `pdf` evaluates
+    densities, with the parameters detached; the weight is recomputed from `eval`
+    (`mcrender.bsdf.detached_sample`): an unbiased gradient, and the path's geometry
+    (hence its visibility) does not move with the parameters. Differentiating through
+    the sampler instead is biased (1.46x on a glossy plate, `tests/test_direct.py`).
 
     `sampling` (default: `bsdfs` itself) are the BSDFs that draw the directions and give
     the pdfs. `Scene.with_frozen_sampling()` fixes them at the current parameters, so a
@@ -242,7 +238,7 @@ class MaterialTable(eqx.Module):
     ) -> tuple[Vec3, RGB, Scalar]:
         """`(wi, weight = f cos / pdf, pdf)` (local frame), differentiable as described above."""
         pairs = tuple(zip(self.bsdfs, self._samplers(), strict=True))
-        return _dispatch(pairs, material_id, lambda pair: _detached_sample(*pair, u, wo))
+        return _dispatch(pairs, material_id, lambda pair: detached_sample(*pair, u, wo))
 
     def is_delta(self, material_id: Int[Array, ""]) -> Bool[Array, ""]:
         """Whether the material's BSDF is a Dirac delta (mirror, smooth glass)."""
@@ -253,17 +249,6 @@ class MaterialTable(eqx.Module):
         """Whether shading flips the frame to the side of `wo` for this material."""
         flags = jnp.asarray(self.two_sided)
         return flags[jnp.clip(material_id, 0, len(self.bsdfs) - 1)]
-
-
-def _detached_sample(bsdf: AbstractBSDF, sampler: AbstractBSDF, u, wo: Vec3):
-    """`(wi, f_θ(wi) cos θ_i / p(wi), p(wi))` with `wi ~ sampler` and `p` detached."""
-    wi, weight, pdf = sampler.sample(u, wo)
-    if type(bsdf).is_delta:
-        _, weight, _ = bsdf.sample(u, wo)  # the same direction; the weight carries θ
-        return wi, weight, pdf
-    ok = pdf > 0
-    weight = bsdf.eval(wi, wo) * jnp.where(ok, jnp.abs(wi[2]) / jnp.where(ok, pdf, 1.0), 0.0)
-    return wi, weight, pdf
 
 
 def _dispatch(items: Sequence[Any], material_id: Int[Array, ""], fn: Callable) -> Any:

@@ -426,7 +426,7 @@ def test_gradients_with_respect_to_the_brdf_are_unbiased(scene):
     + L_sky (1 - F_E)` (for BSDF and cosine sampling without the point lights). BSDF
     sampling depends on `kd` (the lobe is chosen with probability `ks / (kd + ks)`);
     differentiating through the sampler would be biased (measured here: 1.46x too large), so the
-    estimators hold the sampled directions fixed (`_detached_bsdf_samples`).
+    estimators hold the sampled directions fixed (`mcrender.bsdf.detached_sample`).
     """
     w_o = _unit([0.2, -0.1, 1.0])
     material = _one_of("modified_phong")

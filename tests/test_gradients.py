@@ -67,44 +67,45 @@ def _ids(scene):
     return {name: names.index(name) for name in names}
 
 
+# Where each parameter lives in the scene pytree: (material name or None, field path).
+PARAMETERS = {
+    "white": ("floor", "albedo"),
+    "red": ("left_wall", "albedo"),
+    "tall_kd": ("tall_block", "kd"),
+    "tall_ks": ("tall_block", "ks"),
+    "tall_exponent": ("tall_block", "exponent"),
+    "short_scale": ("short_block", "scale"),
+    "short_reflectance": ("short_block", "reflectance"),
+    "area_radiance": (None, "area.radiance"),
+    "point_intensity": (None, "point.intensities"),
+    "sky_radiance": (None, "sky.radiance"),
+}
+
+
+def _where(scene, name):
+    """The function `scene -> leaf` of parameter `name` (for `eqx.tree_at`)."""
+    material, path = PARAMETERS[name]
+    k = None if material is None else _ids(scene)[material]
+
+    def leaf(s):
+        node = s.emitters if k is None else s.materials.bsdfs[k]
+        for attribute in path.split("."):
+            node = getattr(node, attribute)
+        return node
+
+    return leaf
+
+
 def _with(scene, theta):
     """`scene` with the parameters of `theta` (a dict) written into its pytree."""
-    ids = _ids(scene)
-    m = lambda name: lambda s: s.materials.bsdfs[ids[name]]  # noqa: E731
-    setters = {
-        "white": lambda s: m("floor")(s).albedo,
-        "red": lambda s: m("left_wall")(s).albedo,
-        "tall_kd": lambda s: m("tall_block")(s).kd,
-        "tall_ks": lambda s: m("tall_block")(s).ks,
-        "tall_exponent": lambda s: m("tall_block")(s).exponent,
-        "short_scale": lambda s: m("short_block")(s).scale,
-        "short_reflectance": lambda s: m("short_block")(s).reflectance,
-        "area_radiance": lambda s: s.emitters.area.radiance,
-        "point_intensity": lambda s: s.emitters.point.intensities,
-        "sky_radiance": lambda s: s.emitters.sky.radiance,
-    }
     for name, value in theta.items():
-        scene = eqx.tree_at(setters[name], scene, value)
+        scene = eqx.tree_at(_where(scene, name), scene, value)
     return scene
 
 
 def _theta(scene, names):
-    """The current values of the named parameters (read back through `_with`'s paths)."""
-    ids = _ids(scene)
-    b = scene.materials.bsdfs
-    values = {
-        "white": lambda: b[ids["floor"]].albedo,
-        "red": lambda: b[ids["left_wall"]].albedo,
-        "tall_kd": lambda: b[ids["tall_block"]].kd,
-        "tall_ks": lambda: b[ids["tall_block"]].ks,
-        "tall_exponent": lambda: b[ids["tall_block"]].exponent,
-        "short_scale": lambda: b[ids["short_block"]].scale,
-        "short_reflectance": lambda: b[ids["short_block"]].reflectance,
-        "area_radiance": lambda: scene.emitters.area.radiance,
-        "point_intensity": lambda: scene.emitters.point.intensities,
-        "sky_radiance": lambda: scene.emitters.sky.radiance,
-    }
-    return {name: jnp.asarray(values[name]()) for name in names}
+    """The current values of the named parameters."""
+    return {name: jnp.asarray(_where(scene, name)(scene)) for name in names}
 
 
 # A step per parameter kind, about 1 % of its scale; powers of two, so that `θ ± h` (and

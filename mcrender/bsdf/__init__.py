@@ -5,7 +5,7 @@ Every model implements `AbstractBSDF`: `eval(wi, wo)` (f without the cosine),
 `directional_albedo(wo)`; lift them with `jax.vmap`.
 """
 
-from mcrender.bsdf.base import AbstractBSDF
+from mcrender.bsdf.base import AbstractBSDF, detached_sample
 from mcrender.bsdf.blinn_phong import BlinnPhong
 from mcrender.bsdf.dielectric import Dielectric, fresnel_dielectric
 from mcrender.bsdf.lambert import Lambert
@@ -34,6 +34,7 @@ __all__ = [
     "Mirror",
     "ModifiedPhong",
     "Phong",
+    "detached_sample",
     "fresnel_dielectric",
     "half_diff_angles",
     "half_diff_to_directions",

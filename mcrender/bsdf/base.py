@@ -25,12 +25,13 @@ Estimators must treat them explicitly (no light sampling, no MIS against them).
 import abc
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 
 from mcrender import warp
 from mcrender._typing import RGB, Array, Bool, Float, Scalar, Vec3
 
-__all__ = ["AbstractBSDF"]
+__all__ = ["AbstractBSDF", "detached_sample"]
 
 
 class AbstractBSDF(eqx.Module):
@@ -158,3 +159,26 @@ def _sample_mixture(
     ok = pdf > 0
     weight = bsdf.eval(wi, wo) * (wi[2] / jnp.where(ok, pdf, 1.0))
     return wi, jnp.where(ok, weight, 0.0), jnp.where(ok, pdf, 0.0)
+
+
+def detached_sample(
+    bsdf: AbstractBSDF, sampler: AbstractBSDF, u: Float[Array, "3"], wo: Vec3
+) -> tuple[Vec3, RGB, Scalar]:
+    """A sample whose direction and pdf carry no gradient: `(wi, f_θ(wi) |cos θ_i| / p, p)`.
+
+    `wi ~ p` is drawn by `sampler` (usually `bsdf` itself; a frozen copy for gradient
+    checks) with its parameters detached, and the weight is recomputed from
+    `bsdf.eval`. For `wi ~ p_θ0` held fixed the estimator `f_θ(wi) |cos θ_i| / p_θ0(wi)`
+    has the expectation `∫ f_θ |cos θ_i| dω` for every `θ`, so its derivative is an
+    unbiased estimate of the integral's; differentiating through the sampler (the
+    moved direction, the lobe choice `u[0] < p_s(θ)`) is biased. A delta BSDF (`eval`
+    = 0) keeps its own sampler weight: its direction does not depend on the parameters
+    that scale it.
+    """
+    wi, _, pdf = jax.lax.stop_gradient(sampler.sample(u, jax.lax.stop_gradient(wo)))
+    if type(bsdf).is_delta:
+        _, weight, _ = bsdf.sample(u, wo)  # the same direction; the weight carries θ
+        return wi, weight, pdf
+    ok = pdf > 0
+    weight = bsdf.eval(wi, wo) * jnp.where(ok, jnp.abs(wi[2]) / jnp.where(ok, pdf, 1.0), 0.0)
+    return wi, weight, pdf

@@ -76,8 +76,8 @@ import jax.numpy as jnp
 
 from mcrender import rng, warp
 from mcrender._typing import RGB, Array, Bool, Float, PRNGKey, Scalar, Vec3
-from mcrender.bsdf.base import AbstractBSDF
-from mcrender.frame import dot, to_local, to_world
+from mcrender.bsdf.base import AbstractBSDF, detached_sample
+from mcrender.frame import dot, safe_divide, to_local, to_world
 from mcrender.integrators.base import AbstractIntegrator, Sampler
 from mcrender.integrators.mis import balance_heuristic, power_heuristic
 from mcrender.scene import SurfaceInteraction
@@ -139,7 +139,7 @@ def _material_shading(si, normal: Vec3, material: AbstractBSDF) -> _ShadingPoint
     wo_local = to_local(si.wo, normal)
 
     def sample(u):
-        wi_local, weight, pdf = material.sample(u, wo_local)
+        wi_local, weight, pdf = detached_sample(material, material, u, wo_local)
         return to_world(wi_local, normal), weight, pdf
 
     return _ShadingPoint(
@@ -184,33 +184,6 @@ class _TechniqueSamples(NamedTuple):
     is_delta: Bool[Array, " k"]
 
 
-def _safe_divide(x, y):
-    """`x / y` where `y > 0`, else 0 (double-`where`: finite gradients)."""
-    ok = y > 0
-    return jnp.where(ok, x / jnp.where(ok, y, 1.0), 0.0)
-
-
-def _detached_bsdf_samples(shading: _ShadingPoint, u: Float[Array, "k 3"]):
-    """BSDF samples `(w_i, f |cos θ_i| / p, p)` whose direction and pdf carry no gradient.
-
-    The estimator `f_θ(w) |cos| / p_θ0(w)` with `w ~ p_θ0` held fixed has the expectation
-    `∫ f_θ |cos|` for every `θ` near `θ0`, so its derivative is unbiased for the
-    derivative of the integral. Differentiating through the sampler instead (the moved
-    direction, the discrete lobe choice `u[0] < p_s(θ)`) is biased. So the weight is
-    recomputed from `eval` at the detached direction (equal in value to the sampler's);
-    for a delta BSDF, whose `eval` is 0, the sampler's weight is kept (its direction does
-    not depend on the parameters that scale it).
-    """
-    wi, weight, pdf = jax.vmap(shading.sample)(u)
-    wi, pdf = jax.lax.stop_gradient(wi), jax.lax.stop_gradient(pdf)
-    f = jax.vmap(shading.eval)(wi)
-    cos_i = jnp.abs(dot(wi, shading.normal[None, :]))
-    recomputed = f * _safe_divide(cos_i, pdf)[:, None]
-    if isinstance(shading.is_delta, bool):
-        return wi, (weight if shading.is_delta else recomputed), pdf
-    return wi, jnp.where(shading.is_delta, weight, recomputed), pdf
-
-
 def _techniques(
     scene,
     shading: _ShadingPoint,
@@ -224,7 +197,7 @@ def _techniques(
       (area measure converted to solid angle by `sample_li`), other pdf `bsdf.pdf(w_i)`;
     - bsdf: `(w_i, f |cos θ_i| / p, p) = bsdf.sample(u)`, value `weight L_e(first hit)`,
       other pdf `pdf_li` of the hit (directions and BSDF pdfs carry no gradient: see
-      `_detached_bsdf_samples`);
+      `mcrender.bsdf.detached_sample`);
     - cosine: `w_i` cosine-distributed about `n` from `u[1:3]`, `p = cos θ_i / pi`, value
       `pi f L_e(first hit)`.
 
@@ -245,7 +218,7 @@ def _techniques(
         origins, directions, t_max = jax.vmap(lambda ls: scene.shadow_ray(si, ls))(lights)
         rays.append((origins, directions))
     if "bsdf" in needed:
-        wi_b, weight_b, pdf_b = _detached_bsdf_samples(shading, u_bsdf)
+        wi_b, weight_b, pdf_b = jax.vmap(shading.sample)(u_bsdf)
         rays.append((jax.vmap(si.spawn_ray)(wi_b), wi_b))
     if "cosine" in needed:
         wi_local = warp.square_to_cosine_hemisphere(u_bsdf[:, 1:3])
@@ -273,7 +246,7 @@ def _techniques(
         wi = lights.direction
         f = jax.vmap(shading.eval)(wi)
         cos_i = jnp.abs(dot(wi, shading.normal[None, :]))
-        value = f * lights.radiance * _safe_divide(cos_i, lights.pdf)[:, None]
+        value = f * lights.radiance * safe_divide(cos_i, lights.pdf)[:, None]
         out["light"] = _TechniqueSamples(
             value=jnp.where((unoccluded & (lights.pdf > 0))[:, None], value, 0.0),
             pdf_self=lights.pdf,
@@ -293,7 +266,7 @@ def _techniques(
         pdf_c = warp.square_to_cosine_hemisphere_pdf(wi_local)
         f = jax.vmap(shading.eval)(wi_c)
         out["cosine"] = _TechniqueSamples(
-            value=f * radiance * _safe_divide(wi_local[:, 2], pdf_c)[:, None],
+            value=f * radiance * safe_divide(wi_local[:, 2], pdf_c)[:, None],
             pdf_self=pdf_c,
             pdf_other=pdf_light,
             is_delta=jnp.zeros(pdf_c.shape, bool),

@@ -86,8 +86,8 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from mcrender._typing import RGB, Array, Bool, Float, Int, Scalar, Vec3
-from mcrender.frame import dot, to_local
+from mcrender._typing import RGB, Array, Bool, Int, Scalar, Vec3
+from mcrender.frame import dot, safe_divide, to_local
 from mcrender.integrators.base import AbstractIntegrator, Sampler
 from mcrender.integrators.mis import power_heuristic
 
@@ -128,12 +128,6 @@ class _Path(NamedTuple):
     eta_scale: Scalar
     depth: Int[Array, ""]
     escaped: Bool[Array, ""]
-
-
-def _safe_div(a: Float[Array, "..."], b: Float[Array, "..."]) -> Float[Array, "..."]:
-    """`a / b` where `b > 0`, else 0, with finite gradients (double `where`)."""
-    ok = b > 0
-    return jnp.where(ok, a / jnp.where(ok, b, 1.0), 0.0)
 
 
 def _max_component(c: RGB) -> Scalar:
@@ -286,7 +280,7 @@ class PathTracer(AbstractIntegrator):
                 return (new.radiance, new.beta), new
 
             (radiance, beta), pullback, new = jax.vjp(step, parameters, has_aux=True)
-            (g,) = pullback((dL, _safe_div(dL * (L - radiance), beta)))
+            (g,) = pullback((dL, safe_divide(dL * (L - radiance), beta)))
             return new, jax.tree.map(jnp.add, gradient, g)
 
         zero = jax.tree.map(jnp.zeros_like, parameters)
@@ -325,7 +319,7 @@ class PathTracer(AbstractIntegrator):
             roulette = (i + 1 >= self.rr_depth) & extend
             survive = sampler.uniforms("roulette", 1, i)[0] < q
             extend = extend & (survive | ~roulette)
-            beta = jnp.where(roulette, _safe_div(beta, q), beta)
+            beta = jnp.where(roulette, safe_divide(beta, q), beta)
 
         return path._replace(
             origin=jnp.where(extend, si.spawn_ray(wi), park[0]),
@@ -364,7 +358,7 @@ class PathTracer(AbstractIntegrator):
             w_l = jnp.where(light.is_delta, 1.0, w_l)
         else:
             w_l = jnp.ones((), jnp.float32)
-        contribution = f * (cos * w_l * _safe_div(1.0, light.pdf)) * light.radiance
+        contribution = f * (cos * w_l * safe_divide(1.0, light.pdf)) * light.radiance
         useful = enabled & (light.pdf > 0) & (_max_component(contribution) > 0)
         origin, direction, t_max = scene.shadow_ray(si, light)
         # Unused shadow rays (terminated paths, delta vertices, failed light samples) are
@@ -412,6 +406,13 @@ def _camera_path(origin: Vec3, direction: Vec3) -> _Path:
     )
 
 
+def _emitted_radiances(scene) -> list:
+    """The emitters' radiance arrays: point intensities, area radiance, sky radiance."""
+    lights = scene.emitters
+    pairs = ((lights.point, "intensities"), (lights.area, "radiance"), (lights.sky, "radiance"))
+    return [getattr(light, name) for light, name in pairs if light is not None]
+
+
 def differentiable_parameters(scene):
     """`(parameters, rest)`: the scene's material and emitted-radiance arrays, and the rest.
 
@@ -420,33 +421,11 @@ def differentiable_parameters(scene):
     radiance, sky radiance); the geometry, emitters' included, is held fixed
     (visibility is not differentiated).
     """
-    emitters = scene.emitters
-    radiance_arrays = [
-        getattr(light, name)
-        for light, name in (
-            (emitters.point, "intensities"),
-            (emitters.area, "radiance"),
-            (emitters.sky, "radiance"),
-        )
-        if light is not None
-    ]
     spec = jax.tree.map(lambda _: False, scene)
     spec = eqx.tree_at(
         lambda s: s.materials, spec, replace=jax.tree.map(eqx.is_inexact_array, scene.materials)
     )
-    spec = eqx.tree_at(
-        lambda s: [
-            getattr(light, name)
-            for light, name in (
-                (s.emitters.point, "intensities"),
-                (s.emitters.area, "radiance"),
-                (s.emitters.sky, "radiance"),
-            )
-            if light is not None
-        ],
-        spec,
-        replace=[True] * len(radiance_arrays),
-    )
+    spec = eqx.tree_at(_emitted_radiances, spec, replace=[True] * len(_emitted_radiances(scene)))
     return eqx.partition(scene, spec)
 
 
@@ -496,5 +475,5 @@ def _refraction_eta2(scene, si, wi: Vec3) -> Scalar:
     )
     cos_o = dot(si.wo, si.shading_normal)
     transmitted = cos_o * dot(wi, si.shading_normal) < 0
-    eta_rel = jnp.where(cos_o >= 0, eta, _safe_div(1.0, eta))
+    eta_rel = jnp.where(cos_o >= 0, eta, safe_divide(1.0, eta))
     return jnp.where(transmitted, eta_rel * eta_rel, 1.0)
