@@ -18,6 +18,7 @@ from mcrender.geometry import (
     occluded,
     offset_ray_origin,
 )
+from mcrender.geometry.traverse import stack_capacity
 
 N_RAYS = 1024
 POOL = 256
@@ -473,7 +474,7 @@ def test_vmapped_calls_route_to_the_batched_traversal(scene):
             o[0], d[0]
         )
     )
-    capacity = (bvh.width - 1) * bvh.depth + 2
+    capacity = stack_capacity(bvh)
     assert f"i32[8,{capacity}]" in jaxpr and f"i32[8,1,{capacity}]" not in jaxpr
     # One direction for every origin (an unbatched argument).
     shared = jax.vmap(lambda oi: intersect(bvh, oi[None], d[0, :1], pool=16).t[0])(o[0])

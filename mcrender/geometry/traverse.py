@@ -12,10 +12,11 @@ finished lanes write their results and take the next rays of the batch
 (persistent threads), so a slow ray never holds the whole batch, only its lane.
 
 Performance notes (XLA CPU, measured in benchmarks/RESULTS.md): gathered node and
-triangle rows are transposed to structure of arrays (one `(pool,)` array per
-field), and the slab results and triangle results are materialized through a
-`lax.cond` (see `_materialize`) because XLA otherwise recomputes them in each of
-their consumers.
+triangle rows are used as structure of arrays (one `(pool,)` array per field); the
+slab results, the transposed triangle rows and the triangle results are each one
+materialized array (`mcrender._xla.materialize`), because XLA otherwise recomputes
+a value (and re-reads its strided inputs) in each of its consumers; the children
+pushed on the stack are written as one window per lane.
 
 Under `vmap` (the integrators' per-sample kernels call `intersect` with one ray)
 a `custom_vmap` rule flattens the vmapped rays into one batch for the pool
@@ -34,6 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mcrender._typing import Array, Bool, Float, Int
+from mcrender._xla import materialize
 from mcrender.geometry.bvh import BVH
 from mcrender.geometry.triangle import ShearedRay, intersect_sheared, shear_points, shear_ray
 
@@ -86,7 +88,7 @@ class _Lanes(NamedTuple):
     b2: Array
     cur: Array  # current item: node >= 0, triangle row -(i + 1), or _DONE
     sp: Array  # stack size; stack[:, 0] holds _DONE
-    stack: Array  # (pool, capacity) int32
+    stack: Array  # (pool, stack_capacity(bvh)) int32
 
 
 def _ray_constants(ox, oy, oz, dx, dy, dz) -> _Rays:
@@ -110,33 +112,25 @@ def _ray_constants(ox, oy, oz, dx, dy, dz) -> _Rays:
     )
 
 
-def _materialize(tree, token):
-    """Identity that makes XLA compute `tree` once into buffers.
-
-    XLA's CPU backend fuses cheap elementwise producers into *every* consumer, so a
-    value used by several fusions is recomputed by each of them (the slab test was
-    evaluated six times per step). Passing it through a conditional on a predicate
-    the compiler cannot fold (`token`, always true) forces one materialized result.
-    """
-    return jax.lax.cond(token, lambda x: x, lambda x: jax.tree.map(jnp.zeros_like, x), tree)
-
-
 def _soa(rows):
     """Gathered rows `(pool, k)` as `(k, pool)`: each field one contiguous array."""
     return rows.T
 
 
-def _slab(box, ray: _Rays, t_max):
-    """Slab test of the `W` child boxes per lane: lists of `(pool,)` `hit` and `t_near`.
+def _slab_keys(box, ray: _Rays, t_max, is_node):
+    """Slab test of the `W` child boxes per lane: `(W, pool)` entry distances.
 
-    Structure of arrays: one `(pool,)` array per child and coordinate, which XLA's
-    CPU backend vectorizes far better than `(pool, W)` rows.
+    `keys[i]` is child `i`'s entry distance `t_near` where the ray meets its box
+    before `t_max` (and the lane is at a node), `inf` elsewhere. Structure of arrays:
+    one `(pool,)` array per child and coordinate, which XLA's CPU backend vectorizes
+    far better than `(pool, W)` rows; the result is one stacked, materialized array, so
+    that the strided reads of the gathered boxes happen in one fusion.
     """
     width = box.shape[0] // 6
     positive = (ray.ix >= 0, ray.iy >= 0, ray.iz >= 0)
     origin = (ray.ox, ray.oy, ray.oz)
     inverse = (ray.ix, ray.iy, ray.iz)
-    hits, nears = [], []
+    keys = []
     for i in range(width):
         near, far = [], []
         for k in range(3):
@@ -147,14 +141,19 @@ def _slab(box, ray: _Rays, t_max):
             far.append((far_plane - origin[k]) * inverse[k])
         t_near = jnp.maximum(jnp.maximum(near[0], near[1]), jnp.maximum(near[2], 0.0))
         t_far = jnp.minimum(jnp.minimum(far[0], far[1]), far[2]) * _FAR_SCALE
-        hits.append(t_near <= jnp.minimum(t_far, t_max))
-        nears.append(t_near)
-    return hits, nears
+        hit = is_node & (t_near <= jnp.minimum(t_far, t_max))
+        keys.append(jnp.where(hit, t_near, jnp.inf))
+    return materialize(jnp.stack(keys), ray.kz)
 
 
 def _triangle_test(bvh: BVH, item, ray: _Rays, t_max):
-    """Watertight test of one triangle per lane: `(hit, t, b1, b2, last)`."""
-    row = _soa(bvh.tri_data[item])  # (10, pool)
+    """Watertight test of one triangle per lane: `(hit, t, b1, b2, last)`.
+
+    The gathered rows are transposed once (`materialize`), and the results leave as
+    one stacked array: its fusion evaluates the test once per lane, where separate
+    outputs would each be a fusion recomputing the edge functions.
+    """
+    row = materialize(_soa(bvh.tri_data[item]), ray.kz)  # (10, pool)
     sheared = ShearedRay(ray.kx, ray.ky, ray.kz, ray.sx, ray.sy, ray.sz)
     x, y, z = [], [], []
     for vertex in range(3):
@@ -173,7 +172,9 @@ def _triangle_test(bvh: BVH, item, ray: _Rays, t_max):
     flags = row[9]
     flip = (flags == 1.0) | (flags == 3.0)
     hit, t, b1, b2 = intersect_sheared(x, y, z, flip, t_max)
-    return hit, t, b1, b2, flags >= 2.0
+    # One stacked result (one fusion reads the gathered rows once), then unpacked.
+    t, b1, b2, flags = materialize(jnp.stack([t, b1, b2, flags]), ray.kz)
+    return t < jnp.inf, t, b1, b2, flags >= 2.0
 
 
 def _step(bvh: BVH, st: _Lanes, any_hit: bool) -> _Lanes:
@@ -188,11 +189,8 @@ def _step(bvh: BVH, st: _Lanes, any_hit: bool) -> _Lanes:
     box = _soa(bvh.wide_box.reshape(bvh.wide_box.shape[0], -1)[node])
     child = _soa(bvh.wide_child[node])
     width = child.shape[0]
-    token = st.sp[0] >= 0
-    hits, nears = _slab(box, st.ray, st.t)
-    hits = [h & is_node for h in hits]
-    keys = [jnp.where(h, t, jnp.inf) for h, t in zip(hits, nears, strict=True)]
-    hits, keys = _materialize((hits, keys), token)
+    keys = list(_slab_keys(box, st.ray, st.t, is_node))
+    hits = [k < jnp.inf for k in keys]
     num_hit = sum(h.astype(jnp.int32) for h in hits)
     ranks = [
         sum(
@@ -202,13 +200,24 @@ def _step(bvh: BVH, st: _Lanes, any_hit: bool) -> _Lanes:
         )
         for i in range(width)
     ]
+    ranks, num_hit = materialize((ranks, num_hit), st.sp)
     nearest = sum(jnp.where(hits[i] & (ranks[i] == 0), child[i], 0) for i in range(width))
-    capacity = st.stack.shape[1]
-    stack = st.stack
-    for i in range(width):
-        position = jnp.where(hits[i] & (ranks[i] > 0), st.sp + num_hit - 1 - ranks[i], capacity)
-        stack = stack.at[lanes, position].set(child[i], mode="drop")
-    hit, t_tri, b1, b2, last = _materialize(_triangle_test(bvh, item, st.ray, st.t), token)
+    # The hit children other than the nearest go on the stack farthest first: slot `j`
+    # above the top gets the child of rank `num_hit - 1 - j`. All `W - 1` slots are
+    # written in one contiguous window (slots past the pushed ones are above the new
+    # top and never read; a finished lane, `sp = 0`, must not overwrite the sentinel).
+    slots = jnp.stack(
+        [
+            sum(
+                jnp.where(hits[i] & (ranks[i] == num_hit - 1 - j), child[i], 0)
+                for i in range(width)
+            )
+            for j in range(width - 1)
+        ],
+        axis=1,
+    )
+    stack = jax.vmap(jax.lax.dynamic_update_slice)(st.stack, slots, jnp.maximum(st.sp, 1)[:, None])
+    hit, t_tri, b1, b2, last = _triangle_test(bvh, item, st.ray, st.t)
     closer = is_leaf & hit
     t = jnp.where(closer, t_tri, st.t)
     code = jnp.where(closer, item, st.code)
@@ -228,10 +237,22 @@ def _step(bvh: BVH, st: _Lanes, any_hit: bool) -> _Lanes:
     return st._replace(t=t, code=code, b1=b1, b2=b2, cur=cur, sp=sp, stack=stack)
 
 
+def stack_capacity(bvh: BVH) -> int:
+    """Entries of a lane's stack: the sentinel, `W - 1` per level, and one push window.
+
+    A lane at a node of level `l` (root 0) holds at most `1 + (W - 1) l` entries; its
+    push writes a full window of `W - 1` slots above them.
+    """
+    return (bvh.width - 1) * (bvh.depth + 1) + 2
+
+
 def _trace(bvh: BVH, origins, directions, t_max, *, any_hit: bool, pool: int, refill_every: int):
     n = origins.shape[0]
     pool = max(1, min(pool, n))
-    capacity = (bvh.width - 1) * bvh.depth + 2
+    capacity = stack_capacity(bvh)
+    # The rays' producers (e.g. the origin offset of a spawned ray) would otherwise be
+    # recomputed once per coordinate below.
+    origins, directions, t_max = materialize((origins, directions, t_max), bvh.prim_index)
     soa = (
         origins[:, 0],
         origins[:, 1],
