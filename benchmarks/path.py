@@ -13,7 +13,8 @@ convention in both: 8 path segments), converted for Mitsuba by `benchmarks/_mits
 and validated against it by `benchmarks/validate_mitsuba.py`. The renderers are
 
 - mcrender `PathTracer(strategy="mis")` (NEE + BSDF sampling, power heuristic) and
-  `PathTracer(strategy="implicit")` (BSDF sampling only), jitted by XLA on the CPU;
+  `PathTracer(strategy="implicit")` (BSDF sampling only), jitted by XLA on the CPU, on one
+  JAX device per usable core (`mcrender.render.use_cpu_cores`, `--cpu-devices`);
 - Mitsuba 3 `path` (NEE + BSDF sampling, power heuristic) in the `llvm_ad_rgb` variant
   (Dr.Jit's LLVM JIT, vectorized over all cores);
 
@@ -63,7 +64,7 @@ import _mitsuba  # noqa: E402
 
 from mcrender.image import linear_to_srgb  # noqa: E402
 from mcrender.integrators.path import PathTracer  # noqa: E402
-from mcrender.render import render  # noqa: E402
+from mcrender.render import render, use_cpu_cores  # noqa: E402
 from mcrender.scenes import cornell_box  # noqa: E402
 
 MAX_DEPTH = 8
@@ -220,6 +221,13 @@ def parse_args(argv):
     parser.add_argument("--rounds", type=int, default=3, help="interleaved timing rounds")
     parser.add_argument("--equal-time", type=float, default=30.0, help="seconds per method")
     parser.add_argument("--ref-spp", type=int, default=4096, help="Mitsuba reference spp")
+    parser.add_argument(
+        "--cpu-devices",
+        type=int,
+        default=None,
+        help="JAX CPU devices for mcrender (default: one per usable core, as Mitsuba uses "
+        "every core)",
+    )
     args = parser.parse_args(argv)
     if args.quick:
         args.size, args.spp, args.mitsuba_spp, args.rounds = 32, 4, 64, 2
@@ -231,12 +239,14 @@ def parse_args(argv):
 def main(argv=None) -> list[dict]:
     """Run the benchmark; print the tables; write `path.csv` and `path.png`."""
     args = parse_args(argv)
+    devices = use_cpu_cores(args.cpu_devices)  # before JAX's first operation
     mi = _mitsuba.setup()
     scene = cornell_box((args.size, args.size))
     cpu = jax.devices()[0].device_kind
     print(
         f"{datetime.date.today()}  Cornell box {args.size}x{args.size}, max depth {MAX_DEPTH}; "
-        f"mcrender on jax {jax.__version__} {cpu}; Mitsuba {mi.__version__} {_mitsuba.VARIANT}"
+        f"mcrender on jax {jax.__version__} {cpu} x {devices} devices; "
+        f"Mitsuba {mi.__version__} {_mitsuba.VARIANT}"
     )
     ref, ref_var, ref_s = reference(mi, scene, args.ref_spp)
     no_light = np.all(ref < 1.0, axis=-1)

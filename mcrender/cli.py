@@ -12,6 +12,7 @@ import pathlib
 import runpy
 import sys
 import time
+import warnings
 
 BUILTIN_SCENES = ("cornell-box", "ao-scene", "large-mesh")
 INTEGRATORS = ("path", "ao", "direct", "radiosity")
@@ -83,6 +84,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument("--exposure", type=float, default=1.0, help="PNG exposure multiplier")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.add_argument(
+        "--cpu-devices",
+        type=_positive,
+        default=None,
+        help="on a CPU: render on this many JAX devices in parallel (default: one per usable "
+        "core); the image does not depend on it",
+    )
 
     e = commands.add_parser("experiment", help="run an experiment script (CSV + PNG)")
     e.add_argument("name", help="an experiment name, or 'all'; `mcrender experiment list` lists")
@@ -168,8 +176,13 @@ def cmd_render(args) -> int:
     import jax
 
     from mcrender import image
-    from mcrender.render import render
+    from mcrender.render import render, use_cpu_cores
     from mcrender.scene import SceneError
+
+    with warnings.catch_warnings():
+        if args.cpu_devices is None:  # a default, not a request: quiet if JAX has started
+            warnings.simplefilter("ignore")
+        use_cpu_cores(args.cpu_devices)
 
     try:
         scene = _load_scene(args.scene, args.resolution)

@@ -17,7 +17,9 @@ Work is laid out as (pixels × a chunk of samples): one jitted function per
 scene shape and chunk size evaluates a chunk (a last, shorter chunk compiles
 once more), and the host adds its values to per-pixel float64 sums of `L` and
 `L²` in sample order, so memory is bounded by the chunk and the image is
-bitwise independent of the chunking. Pixels are sharded over `jax.devices()`; every random
+bitwise independent of the chunking. Pixels are sharded over `jax.devices()`, each
+device evaluating its own pixels (`shard_map`: no cross-device work until the values
+are gathered); on a CPU, `use_cpu_cores()` makes one device per core. Every random
 number is a function of (key, pixel, sample, bounce, purpose) alone, so the
 image is bitwise identical on 1 and on N devices and for any chunk size.
 
@@ -49,6 +51,7 @@ __all__ = [
     "render",
     "render_progressive",
     "tent",
+    "use_cpu_cores",
 ]
 
 FILTERS = ("box", "tent")
@@ -177,7 +180,22 @@ def _chunk_values(scene, integrator, key, pixels, first_sample, chunk: int, stra
     return jax.vmap(per_pixel)(pixels)
 
 
-_render_chunk = eqx.filter_jit(_chunk_values)
+def _sharded_chunk_values(mesh, scene, integrator, key, pixels, first_sample, chunk, strata, filt):
+    """`_chunk_values` with each device evaluating its own pixels, independently.
+
+    `shard_map` runs the per-device program as written (no cross-device traffic until
+    the values are gathered), where the SPMD partitioner would have made the traversal
+    loop's termination test and its pool refill global collectives.
+    """
+
+    def local(shard):
+        return _chunk_values(scene, integrator, key, shard, first_sample, chunk, strata, filt)
+
+    spec = PartitionSpec("pixels")
+    return jax.shard_map(local, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)(pixels)
+
+
+_render_chunk = eqx.filter_jit(_sharded_chunk_values)
 
 
 class _Accumulator:
@@ -214,15 +232,43 @@ class _Accumulator:
         return np.maximum(self.sum_sq - self.count * mean**2, 0.0) / (self.count - 1)
 
 
+def use_cpu_cores(count: int | None = None) -> int:
+    """Expose the CPU as `count` JAX devices (default: every usable core) for `render`.
+
+    XLA's CPU backend runs one program on one device mostly on one thread, while
+    `render` evaluates each device's pixels independently (`shard_map`), so `N` CPU
+    devices render about `N` times as fast on `N` cores (Cornell box, 2 cores: 1.7x;
+    `benchmarks/RESULTS.md`); the image is bitwise the same. JAX fixes its device
+    count when it first runs an operation, so call this first (the `mcrender` command
+    line does); later it changes nothing and says so.
+
+    **Returns:** the number of CPU devices in use.
+    """
+    import os
+
+    count = len(os.sched_getaffinity(0)) if count is None else count
+    if count < 1:
+        raise ValueError(f"`count` must be a positive int, got {count!r}.")
+    try:
+        jax.config.update("jax_num_cpu_devices", count)
+    except RuntimeError:  # the backend is already initialized
+        warnings.warn(
+            "use_cpu_cores: JAX has already run an operation, so its CPU device count "
+            f"stays {jax.device_count('cpu')}; call use_cpu_cores() before any JAX work.",
+            stacklevel=2,
+        )
+    return jax.device_count("cpu")
+
+
 def _pixel_layout(num_pixels: int):
-    """The pixel indices padded to a multiple of the device count, sharded over devices."""
+    """`(mesh, pixels)`: the pixel indices padded to a multiple of the device count, sharded."""
     devices = jax.devices()
     padded = -(-num_pixels // len(devices)) * len(devices)
     pixels = np.minimum(np.arange(padded), num_pixels - 1).astype(np.uint32)
     mesh = Mesh(np.asarray(devices), ("pixels",))
     sharding = NamedSharding(mesh, PartitionSpec("pixels"))
     # From a callback, so that under jax.distributed every process supplies its own shards.
-    return jax.make_array_from_callback(pixels.shape, sharding, lambda index: pixels[index])
+    return mesh, jax.make_array_from_callback(pixels.shape, sharding, lambda index: pixels[index])
 
 
 def _to_host(values: jax.Array) -> np.ndarray:
@@ -269,7 +315,7 @@ def render_progressive(
     num_pixels = width * height
     if chunk_spp is None:
         chunk_spp = max(1, min(spp, max_rays_per_chunk // num_pixels))
-    pixels = _pixel_layout(num_pixels)
+    mesh, pixels = _pixel_layout(num_pixels)
     acc = _Accumulator(num_pixels)
     strata = Strata.for_spp(spp)
     compile_seconds = seconds = 0.0
@@ -277,7 +323,7 @@ def render_progressive(
         chunk = min(chunk_spp, spp - first)
         start, compiled_before = time.perf_counter(), _compile_seconds[0]
         values = _render_chunk(
-            scene, integrator, key, pixels, jnp.uint32(first), chunk, strata, pixel_filter
+            mesh, scene, integrator, key, pixels, jnp.uint32(first), chunk, strata, pixel_filter
         )
         values = _to_host(values)[:num_pixels]
         compiling = _compile_seconds[0] - compiled_before  # JAX's own compile-time events

@@ -17,7 +17,14 @@ import pytest
 from mcrender import scenes
 from mcrender.frame import dot
 from mcrender.integrators.base import AbstractIntegrator
-from mcrender.render import Strata, film_position, render, render_progressive, tent
+from mcrender.render import (
+    Strata,
+    film_position,
+    render,
+    render_progressive,
+    tent,
+    use_cpu_cores,
+)
 
 
 class _EyeLight(AbstractIntegrator):
@@ -152,8 +159,8 @@ _TWO_DEVICES = textwrap.dedent(
     sys.path.insert(0, {tests!r})
     from test_render import _EyeLight
     from mcrender import scenes
-    from mcrender.render import render
-    assert len(jax.devices()) == 2, jax.devices()
+    from mcrender.render import render, use_cpu_cores
+    assert use_cpu_cores(2) == 2 and len(jax.devices()) == 2, jax.devices()
     scene = scenes.cornell_box()
     scene = eqx.tree_at(lambda s: s.camera, scene, scene.camera.with_resolution(16, 12))
     np.save({out!r}, render(scene, _EyeLight(), spp=9, key=jax.random.key(3)).image)
@@ -164,7 +171,14 @@ _TWO_DEVICES = textwrap.dedent(
 def test_bitwise_identical_on_two_devices(box, tmp_path):
     out = tmp_path / "two.npy"
     script = _TWO_DEVICES.format(tests=os.path.dirname(__file__), out=str(out))
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
-    subprocess.run([sys.executable, "-c", script], env=env, check=True, timeout=300)
+    subprocess.run([sys.executable, "-c", script], check=True, timeout=300)
     one = render(box, _EyeLight(), spp=9, key=jax.random.key(3)).image
     np.testing.assert_array_equal(np.load(out), one)
+
+
+def test_use_cpu_cores_after_jax_started_warns_and_keeps_the_count():
+    jnp.zeros(1).block_until_ready()  # JAX has run an operation
+    with pytest.warns(UserWarning, match="before any JAX work"):
+        assert use_cpu_cores(3) == jax.device_count("cpu")
+    with pytest.raises(ValueError, match="positive"):
+        use_cpu_cores(0)
