@@ -28,6 +28,7 @@ reported with a warning: never averaged silently into the image.
 """
 
 import math
+import os
 import sys
 import time
 import warnings
@@ -244,8 +245,6 @@ def use_cpu_cores(count: int | None = None) -> int:
 
     **Returns:** the number of CPU devices in use.
     """
-    import os
-
     count = len(os.sched_getaffinity(0)) if count is None else count
     if count < 1:
         raise ValueError(f"`count` must be a positive int, got {count!r}.")
@@ -261,14 +260,14 @@ def use_cpu_cores(count: int | None = None) -> int:
 
 
 def _pixel_layout(num_pixels: int):
-    """`(mesh, pixels)`: the pixel indices padded to a multiple of the device count, sharded."""
+    """The pixel indices padded to a multiple of the device count, sharded over devices."""
     devices = jax.devices()
     padded = -(-num_pixels // len(devices)) * len(devices)
     pixels = np.minimum(np.arange(padded), num_pixels - 1).astype(np.uint32)
     mesh = Mesh(np.asarray(devices), ("pixels",))
     sharding = NamedSharding(mesh, PartitionSpec("pixels"))
     # From a callback, so that under jax.distributed every process supplies its own shards.
-    return mesh, jax.make_array_from_callback(pixels.shape, sharding, lambda index: pixels[index])
+    return jax.make_array_from_callback(pixels.shape, sharding, lambda index: pixels[index])
 
 
 def _to_host(values: jax.Array) -> np.ndarray:
@@ -315,7 +314,7 @@ def render_progressive(
     num_pixels = width * height
     if chunk_spp is None:
         chunk_spp = max(1, min(spp, max_rays_per_chunk // num_pixels))
-    mesh, pixels = _pixel_layout(num_pixels)
+    pixels = _pixel_layout(num_pixels)
     acc = _Accumulator(num_pixels)
     strata = Strata.for_spp(spp)
     compile_seconds = seconds = 0.0
@@ -323,7 +322,15 @@ def render_progressive(
         chunk = min(chunk_spp, spp - first)
         start, compiled_before = time.perf_counter(), _compile_seconds[0]
         values = _render_chunk(
-            mesh, scene, integrator, key, pixels, jnp.uint32(first), chunk, strata, pixel_filter
+            pixels.sharding.mesh,
+            scene,
+            integrator,
+            key,
+            pixels,
+            jnp.uint32(first),
+            chunk,
+            strata,
+            pixel_filter,
         )
         values = _to_host(values)[:num_pixels]
         compiling = _compile_seconds[0] - compiled_before  # JAX's own compile-time events

@@ -48,6 +48,7 @@ import numpy as np
 
 from mcrender import geometry
 from mcrender._typing import RGB, Array, Bool, Float, Int, Scalar, Vec3
+from mcrender._xla import materialize
 from mcrender.bsdf import AbstractBSDF, Dielectric, Lambert, detached_sample
 from mcrender.camera import Camera
 from mcrender.emitters import AreaLights, ConstantSky, Emitters, LightSample, PointLights
@@ -698,7 +699,9 @@ class Scene(eqx.Module):
             time=tau,
             offset_scale=jnp.where(hit, offset_scale, 0.0),
         )
-        return jax.tree.map(lambda x: x.reshape(batch + x.shape[1:]), si)
+        # Materialized once: XLA's CPU backend would recompute the gathers and the
+        # interpolation in every consumer of the hit (`mcrender._xla`).
+        return materialize(jax.tree.map(lambda x: x.reshape(batch + x.shape[1:]), si), self.faces)
 
     def occluded(
         self,
@@ -782,7 +785,7 @@ class Scene(eqx.Module):
         """
         n = self.shading_frame_normal(si)
         wi_local, weight, pdf = self.materials.sample(si.material_id, u, to_local(si.wo, n))
-        return to_world(wi_local, n), weight, pdf
+        return materialize((to_world(wi_local, n), weight, pdf), self.faces)
 
     def bsdf_is_delta(self, si: SurfaceInteraction) -> Bool[Array, ""]:
         """Whether the hit's BSDF is a Dirac delta."""
@@ -792,7 +795,7 @@ class Scene(eqx.Module):
 
     def sample_li(self, u: Float[Array, "3"], ref_point: Vec3) -> LightSample:
         """`emitters.sample_li(u, ref_point)` (one sample; see `Emitters.sample_li`)."""
-        return self.emitters.sample_li(u, ref_point)
+        return materialize(self.emitters.sample_li(u, ref_point), self.faces)
 
     def pdf_li(self, ref_point: Vec3, si: SurfaceInteraction) -> Scalar:
         """The light-sampling solid-angle density of reaching `si` from `ref_point`.

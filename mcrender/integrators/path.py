@@ -74,9 +74,9 @@ it. The segments are traced by a `lax.fori_loop` of fixed length (reverse-mode
 differentiable), every path running every iteration with an `active` mask;
 terminated paths (and unused shadow rays) trace "parked" rays outside the scene's
 bounding box, which the traversal rejects at the root (this halves the cost of the
-iterations after most paths have ended). The hit, the random numbers and the light
-and BSDF samples are each materialized once (`mcrender._xla.materialize`): XLA's CPU
-backend would otherwise recompute them in every consumer. Random numbers come from
+iterations after most paths have ended). The random numbers are materialized once
+(`mcrender._xla.materialize`, as `Scene` does for hits and light and BSDF samples):
+XLA's CPU backend would otherwise re-hash them in every consumer. Random numbers come from
 `sampler.uniforms(purpose, n, bounce)`, purposes `"light"` (3 uniforms), `"bsdf"`
 (3) and `"roulette"` (1), `bounce = k - 1` at vertex `x_k`.
 """
@@ -254,7 +254,7 @@ class PathTracer(AbstractIntegrator):
 
     def _step(self, scene, sampler, park, time, i, path: _Path) -> _Path:
         """Trace segment `i + 1` and process the vertex it ends at."""
-        si = materialize(scene.intersect(path.origin, path.direction, time), scene.faces)
+        si = scene.intersect(path.origin, path.direction, time)
         return self._vertex(scene, sampler, park, i, path, si)
 
     def _replay_gradient(self, parameters, rest, origin, direction, time, sampler, L, dL):
@@ -310,7 +310,7 @@ class PathTracer(AbstractIntegrator):
             radiance = radiance + path.beta * nee
 
         u_bsdf = materialize(sampler.uniforms("bsdf", 3, i), scene.faces)
-        wi, weight, pdf = materialize(scene.bsdf_sample(si, u_bsdf), scene.faces)
+        wi, weight, pdf = scene.bsdf_sample(si, u_bsdf)
         beta = path.beta * weight
         extend = extend & (pdf > 0) & (_max_component(beta) > 0)
         eta_scale = path.eta_scale
@@ -353,7 +353,7 @@ class PathTracer(AbstractIntegrator):
     def _next_event(self, scene, sampler, park, i, si, enabled) -> RGB:
         """NEE at `x_k`: `w_l f |cos θ| L_e V / p_l` for one light sample (0 if disabled)."""
         u_light = materialize(sampler.uniforms("light", 3, i), scene.faces)
-        light = materialize(scene.sample_li(u_light, si.position), scene.faces)
+        light = scene.sample_li(u_light, si.position)
         wi = light.direction
         n = scene.shading_frame_normal(si)
         f = scene.bsdf_eval(si, wi)
