@@ -18,7 +18,9 @@ from mcrender.geometry import (
     occluded,
     offset_ray_origin,
 )
+from mcrender.geometry.bvh import DENSE_TRIANGLES
 from mcrender.geometry.traverse import stack_capacity
+from mcrender.scenes import cornell_box
 
 N_RAYS = 1024
 POOL = 256
@@ -70,9 +72,13 @@ def scene():
     return {"vertices": v, "faces": f, "ranges": ranges}
 
 
-@pytest.fixture(scope="module", params=[2, 4], ids=["bvh2", "bvh4"])
+@pytest.fixture(scope="module", params=[2, 4, "dense"], ids=["bvh2", "bvh4", "dense"])
 def bvh(request, scene):
-    return build_bvh(scene["vertices"], scene["faces"], width=request.param)
+    # "dense": every ray tested against all ~1,000 triangles (the default only for small
+    # meshes), so the traversal tests below check the dense loop over many groups too.
+    if request.param == "dense":
+        return build_bvh(scene["vertices"], scene["faces"], dense=True)
+    return build_bvh(scene["vertices"], scene["faces"], width=request.param, dense=False)
 
 
 # ------------------------------------------------------------------------ references
@@ -360,13 +366,49 @@ def test_bvh_degenerate_inputs():
     _check_invariants(one, tri.astype(np.float32), np.array([[0, 1, 2]]))
     # Many triangles with identical centroids: the median split.
     faces = np.tile([[0, 1, 2]], (37, 1))
-    same = build_bvh(tri, faces, width=2)
+    same = build_bvh(tri, faces, width=2, dense=False)
     _check_invariants(same, tri.astype(np.float32), faces)
     o = np.tile([[0.2, 0.2, 1.0]], (N_RAYS, 1)).astype(np.float32)
     d = np.tile([[0.0, 0.0, -1.0]], (N_RAYS, 1)).astype(np.float32)
-    hit = intersect(same, jnp.asarray(o), jnp.asarray(d), pool=POOL)
-    assert np.all(np.asarray(hit.prim) >= 0) and np.allclose(np.asarray(hit.t), 1.0)
+    for bvh in (same, build_bvh(tri, faces, dense=True)):
+        hit = intersect(bvh, jnp.asarray(o), jnp.asarray(d), pool=POOL)
+        assert np.all(np.asarray(hit.prim) >= 0) and np.allclose(np.asarray(hit.t), 1.0)
     assert same.depth <= 10  # balanced: median splits, not a chain
+
+
+def test_small_meshes_are_traversed_densely_by_default(scene):
+    tri = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    assert build_bvh(tri, np.tile([[0, 1, 2]], (DENSE_TRIANGLES, 1))).dense
+    assert not build_bvh(tri, np.tile([[0, 1, 2]], (DENSE_TRIANGLES + 1, 1))).dense
+    assert not build_bvh(tri, np.array([[0, 1, 2]]), dense=False).dense
+    with pytest.raises(ValueError, match="dense"):
+        build_bvh(tri, np.array([[0, 1, 2]]), dense="yes")
+
+
+def test_dense_and_tree_traversal_agree_on_the_cornell_box():
+    # 9,001 rays: whole dense tiles plus a padded one. The same watertight test in both,
+    # so the same triangles and (in this run) bitwise the same `t`; barycentrics to
+    # float rounding (the two fusions may contract multiply-adds differently).
+    box = cornell_box()
+    v, f = np.asarray(box.vertices), np.asarray(box.faces)
+    rng = np.random.default_rng(12)
+    n = 9001
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    o = jnp.asarray(rng.uniform(lo, hi, (n, 3)), jnp.float32)
+    d = jnp.asarray(_unit(rng, n), jnp.float32)
+    tree, dense = build_bvh(v, f, dense=False), build_bvh(v, f, dense=True)
+    a, b = intersect(tree, o, d), intersect(dense, o, d)
+    assert np.mean(np.asarray(a.prim) >= 0) > 0.5
+    np.testing.assert_array_equal(np.asarray(a.prim), np.asarray(b.prim))
+    np.testing.assert_allclose(np.asarray(b.t), np.asarray(a.t), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(b.u), np.asarray(a.u), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(b.v), np.asarray(a.v), atol=1e-6)
+    t_max = 0.5 * np.where(np.isfinite(np.asarray(a.t)), np.asarray(a.t), 1.0)
+    t_max[::2] *= 4.0  # half the segments reach past their closest hit
+    blocked = np.asarray(occluded(dense, o, d, jnp.asarray(t_max, jnp.float32)))
+    expected = np.asarray(a.t) < t_max
+    assert 0.2 < expected.mean() < 0.8
+    np.testing.assert_array_equal(blocked, expected)
 
 
 @pytest.mark.parametrize(

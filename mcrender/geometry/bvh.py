@@ -27,6 +27,12 @@ import numpy as np
 from mcrender._typing import Array, Float, Int
 
 MAX_LEAF_SIZE = 16
+
+DENSE_TRIANGLES = 128
+"""Meshes of at most this many triangles are traversed densely by default (`build_bvh`):
+testing a ray against every triangle of a small mesh, in registers, beats walking the
+tree (Cornell box, 32 triangles: 4.5x; the measured crossover is in benchmarks/RESULTS.md).
+"""
 """Largest allowed `max_leaf_size`."""
 
 
@@ -58,7 +64,10 @@ class BVH(eqx.Module):
     - `tri_rot`: `(F,)` rotation `r`: stored vertex `a` is face vertex `r`.
     - `vertices`, `faces`: the mesh as given (float32, int32).
 
-    Static: `width`, `depth` (levels of the wide tree, bounds the traversal stack).
+    Static: `width`, `depth` (levels of the wide tree, bounds the traversal stack),
+    `dense`: rays are tested against every triangle instead of traversing the tree
+    (`mcrender.geometry.traverse`; the default for meshes of at most
+    `DENSE_TRIANGLES` triangles).
     """
 
     node_lo: Float[Array, "N 3"]
@@ -75,6 +84,7 @@ class BVH(eqx.Module):
     faces: Int[Array, "F 3"]
     width: int = eqx.field(static=True)
     depth: int = eqx.field(static=True)
+    dense: bool = eqx.field(static=True, default=False)
 
     @property
     def num_triangles(self) -> int:
@@ -366,6 +376,7 @@ def build_bvh(
     max_leaf_size: int = 4,
     traversal_cost: float = 1.0,
     split: str = "sah",
+    dense: bool | None = None,
 ) -> BVH:
     """Build a binned-SAH BVH over a triangle mesh (host, numpy).
 
@@ -383,6 +394,9 @@ def build_bvh(
     - `traversal_cost`: cost of a box test relative to a triangle test.
     - `split`: `"sah"`, or `"median"` (the binned split nearest the median of the
       widest centroid axis, leaves only at `max_leaf_size`; for comparison).
+    - `dense`: test every ray against every triangle rather than traverse the tree
+      (`True`, `False`, or `None`: dense for at most `DENSE_TRIANGLES` triangles, where
+      it is the faster of the two; `benchmarks/RESULTS.md`). Either gives the same hits.
 
     **Returns:**
 
@@ -398,6 +412,8 @@ def build_bvh(
         raise ValueError(f'`split` must be "sah" or "median", got {split!r}.')
     if num_bins < 2:
         raise ValueError(f"`num_bins` must be at least 2, got {num_bins}.")
+    if dense not in (None, True, False):
+        raise ValueError(f"`dense` must be True, False or None, got {dense!r}.")
     vertices, faces = _validate(vertices, faces)
     tri = vertices[faces]  # (F, 3, 3) float32
     tri_lo = tri.min(axis=1).astype(np.float64)
@@ -474,4 +490,5 @@ def build_bvh(
         faces=jnp.asarray(faces.astype(np.int32)),
         width=width,
         depth=depth,
+        dense=len(faces) <= DENSE_TRIANGLES if dense is None else dense,
     )

@@ -18,6 +18,16 @@ materialized array (`mcrender._xla.materialize`), because XLA otherwise recomput
 a value (and re-reads its strided inputs) in each of its consumers; the children
 pushed on the stack are written as one window per lane.
 
+**Dense traversal** (`bvh.dense`, the default for small meshes): every ray is tested
+against every triangle, `DENSE_GROUP` triangles unrolled per iteration of a loop over
+the mesh, on tiles of `DENSE_TILE` rays. Only the running closest `t` and triangle row
+are carried, so a tile's ray constants and the running minimum stay in registers
+(carrying the barycentrics too, or looping one triangle at a time, made every
+iteration a round trip through memory and ran 1.5-3x slower); the barycentrics are
+recomputed for the winner. On the 32-triangle Cornell box this is 4.5x the tree walk.
+Ties in `t` go to the first triangle in `tri_data` order (the tree walk keeps the
+first one it finds); both are closest hits.
+
 Under `vmap` (the integrators' per-sample kernels call `intersect` with one ray)
 a `custom_vmap` rule flattens the vmapped rays into one batch for the pool
 traversal; batching the loop itself ran about 13x slower (see `_with_batched_rule`).
@@ -154,24 +164,8 @@ def _triangle_test(bvh: BVH, item, ray: _Rays, t_max):
     outputs would each be a fusion recomputing the edge functions.
     """
     row = materialize(_soa(bvh.tri_data[item]), ray.kz)  # (10, pool)
-    sheared = ShearedRay(ray.kx, ray.ky, ray.kz, ray.sx, ray.sy, ray.sz)
-    x, y, z = [], [], []
-    for vertex in range(3):
-        xv, yv, zv = shear_points(
-            sheared,
-            row[3 * vertex],
-            row[3 * vertex + 1],
-            row[3 * vertex + 2],
-            ray.ox,
-            ray.oy,
-            ray.oz,
-        )
-        x.append(xv)
-        y.append(yv)
-        z.append(zv)
+    _, t, b1, b2 = _test_row(row, ray, t_max)
     flags = row[9]
-    flip = (flags == 1.0) | (flags == 3.0)
-    hit, t, b1, b2 = intersect_sheared(x, y, z, flip, t_max)
     # One stacked result (one fusion reads the gathered rows once), then unpacked.
     t, b1, b2, flags = materialize(jnp.stack([t, b1, b2, flags]), ray.kz)
     return t < jnp.inf, t, b1, b2, flags >= 2.0
@@ -246,13 +240,98 @@ def stack_capacity(bvh: BVH) -> int:
     return (bvh.width - 1) * (bvh.depth + 1) + 2
 
 
-def _trace(bvh: BVH, origins, directions, t_max, *, any_hit: bool, pool: int, refill_every: int):
+DENSE_GROUP = 32
+"""Triangles tested per iteration of the dense loop (unrolled: compile time grows with it)."""
+
+DENSE_TILE = 4096
+"""Rays per tile of the dense loop (a tile's ray constants stay in cache)."""
+
+
+def _trace_dense(bvh: BVH, origins, directions, t_max):
+    """Closest hit in `(0, t_max)` against every triangle: `(t, code, b1, b2)` like `_trace`.
+
+    `t* = min_r t_r` over the rows `r` of `tri_data` (the same watertight test as the
+    tree walk), as a loop over groups of `DENSE_GROUP` rows carrying `(t, code)` per
+    ray; then the winner's barycentrics by one more test. The rows are padded to whole
+    groups with degenerate (all-zero) triangles, which no ray hits, and the rays to
+    whole tiles with rays of `t_max = 0`.
+    """
     n = origins.shape[0]
-    pool = max(1, min(pool, n))
-    capacity = stack_capacity(bvh)
+    # At least two tiles: XLA inlines a loop of one iteration, and the unrolled tests
+    # fused with their surroundings compiled 6x slower (22 s in a path tracer).
+    tile = min(DENSE_TILE, -(-n // 2))
+    pad = -n % tile
+    origins, directions = (
+        jnp.pad(a, ((0, pad), (0, 0)), mode="edge") for a in (origins, directions)
+    )
+    t_max = jnp.pad(t_max, (0, pad))
+    rows = bvh.tri_data
+    count = rows.shape[0]
+    group = min(DENSE_GROUP, count)
+    rows = jnp.pad(rows, ((0, -count % group), (0, 0)))
+    groups = rows.reshape(-1, group, rows.shape[1])
+    ray = materialize(
+        _ray_constants(*(origins[:, k] for k in range(3)), *(directions[:, k] for k in range(3))),
+        bvh.prim_index,
+    )
+
+    def closest(tile_rays):
+        ray, t = tile_rays
+
+        def test_group(g, carry):
+            t, code = carry
+            for k in range(group):
+                hit, t_row, _, _ = _test_row(groups[g, k], ray, t)
+                t = jnp.where(hit, t_row, t)
+                code = jnp.where(hit, g * group + k, code)
+            return t, code
+
+        start = (t, jnp.full(t.shape, -1, jnp.int32))
+        if groups.shape[0] == 1:
+            return test_group(0, start)[1]
+        return jax.lax.fori_loop(0, groups.shape[0], test_group, start)[1]
+
+    # Only the row leaves the loop: an output `t` would be a second fusion redoing the tests.
+    tiles = jax.tree.map(lambda a: a.reshape(-1, tile), (ray, t_max))
+    code = jax.lax.map(closest, tiles).reshape(-1)[:n]
+    ray = _Rays(*(a[:n] for a in ray))
+    winner = materialize(_soa(rows[jnp.maximum(code, 0)]), ray.kz)
+    _, t, b1, b2 = _test_row(winner, ray, jnp.full(n, jnp.inf))
+    hit = code >= 0
+    # Materialized: each consumer of the results would otherwise redo the test.
+    t, b1, b2 = materialize(
+        jnp.stack([jnp.where(hit, t, jnp.inf), jnp.where(hit, b1, 0.0), jnp.where(hit, b2, 0.0)]),
+        ray.kz,
+    )
+    return t, code, b1, b2
+
+
+def _test_row(row, ray: _Rays, t_max):
+    """The watertight test of the triangle `row` of `tri_data` (10 values, broadcast)."""
+    sheared = ShearedRay(ray.kx, ray.ky, ray.kz, ray.sx, ray.sy, ray.sz)
+    x, y, z = zip(
+        *(
+            shear_points(
+                sheared, row[3 * v], row[3 * v + 1], row[3 * v + 2], ray.ox, ray.oy, ray.oz
+            )
+            for v in range(3)
+        ),
+        strict=True,
+    )
+    flip = (row[9] == 1.0) | (row[9] == 3.0)
+    return intersect_sheared(x, y, z, flip, t_max)
+
+
+def _trace(bvh: BVH, origins, directions, t_max, *, any_hit: bool, pool: int, refill_every: int):
     # The rays' producers (e.g. the origin offset of a spawned ray) would otherwise be
     # recomputed once per coordinate below.
     origins, directions, t_max = materialize((origins, directions, t_max), bvh.prim_index)
+    if bvh.dense:
+        # The closest hit answers the any-hit query too (no early exit to gain densely).
+        return _trace_dense(bvh, origins, directions, t_max)
+    n = origins.shape[0]
+    pool = max(1, min(pool, n))
+    capacity = stack_capacity(bvh)
     soa = (
         origins[:, 0],
         origins[:, 1],
