@@ -42,7 +42,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from mcrender import rng
 from mcrender._typing import Array, UInt32
-from mcrender.integrators.base import AbstractIntegrator, Sampler
+from mcrender.integrators.base import AbstractIntegrator, CameraSample, Sampler
 
 __all__ = [
     "RenderResult",
@@ -155,7 +155,8 @@ def film_position(u, sample, offset, strata: Strata, pixel_filter: str):
     return 0.5 + tent(u)
 
 
-def _camera_sample(scene, integrator, key, pixel, sample, strata, pixel_filter):
+def _camera_sample(scene, key, pixel, sample, strata, pixel_filter) -> CameraSample:
+    """The camera ray of sample `sample` of pixel `pixel`, and its random numbers."""
     width, _ = scene.camera.resolution
     sampler = Sampler(key=key, pixel=pixel, sample=sample)
     offset = rng.uniform(rng.stream(key, "strata"), pixel, 1)[0]
@@ -165,20 +166,27 @@ def _camera_sample(scene, integrator, key, pixel, sample, strata, pixel_filter):
     origin, direction, t = scene.camera.generate_ray(
         xy + u, sampler.uniforms("lens", 2), sampler.uniforms("time", 1)[0]
     )
-    value, _ = integrator.radiance(scene, origin, direction, t, sampler)
-    return value
+    return CameraSample(origin, direction, t, sampler)
 
 
-def _chunk_values(scene, integrator, key, pixels, first_sample, chunk: int, strata, filt: str):
-    """The camera-sample values `(pixels, chunk, 3)` of samples `first_sample + [0, chunk)`."""
-    samples = first_sample + jnp.arange(chunk, dtype=jnp.uint32)
+def _chunk_values(
+    scene, integrator, key, pixels, first_sample, chunk: int, strata, filt: str, *, traced=False
+):
+    """The camera-sample values `(pixels, chunk, 3)` of samples `first_sample + [0, chunk)`.
 
-    def per_pixel(pixel):
-        return jax.vmap(lambda s: _camera_sample(scene, integrator, key, pixel, s, strata, filt))(
-            samples
-        )
+    Sample `j = p · chunk + s` is sample `first_sample + s` of the `p`-th pixel. A
+    concrete render lets the integrator schedule its samples (`sample_values`); a traced
+    one (differentiated) vmaps its per-sample `radiance`.
+    """
 
-    return jax.vmap(per_pixel)(pixels)
+    def camera_sample(j):
+        sample = first_sample + (j % chunk).astype(jnp.uint32)
+        return _camera_sample(scene, key, pixels[j // chunk], sample, strata, filt)
+
+    num_samples = pixels.shape[0] * chunk
+    schedule = AbstractIntegrator.sample_values if traced else type(integrator).sample_values
+    values = schedule(integrator, scene, camera_sample, num_samples)
+    return values.reshape(pixels.shape[0], chunk, 3)
 
 
 def _sharded_chunk_values(mesh, scene, integrator, key, pixels, first_sample, chunk, strata, filt):
@@ -449,7 +457,9 @@ def _render_traced(scene, integrator, spp: int, key, chunk_spp: int, filt: str) 
     offsets = jnp.arange(0, spp, chunk_spp, dtype=jnp.uint32)
 
     def add_chunk(sums, first):
-        values = _chunk_values(scene, integrator, key, pixels, first, chunk_spp, strata, filt)
+        values = _chunk_values(
+            scene, integrator, key, pixels, first, chunk_spp, strata, filt, traced=True
+        )
         in_range = ((first + jnp.arange(chunk_spp, dtype=jnp.uint32)) < spp)[None, :]
         finite = jnp.all(jnp.isfinite(values), axis=-1)
         values = jnp.where((finite & in_range)[..., None], values, 0.0)

@@ -37,7 +37,7 @@ from mcrender.camera import Camera
 from mcrender.geometry.meshes import geodesic_sphere
 from mcrender.integrators.base import AbstractIntegrator
 from mcrender.integrators.path import PathTracer
-from mcrender.render import render
+from mcrender.render import Strata, _chunk_values, render
 from mcrender.scene import Mesh, Scene
 
 EXPERIMENTS = pathlib.Path(__file__).parent.parent / "experiments"
@@ -333,7 +333,7 @@ _TWO_DEVICE_SCRIPT = textwrap.dedent(
 
     from mcrender import scenes
     from mcrender.integrators.path import PathTracer
-    from mcrender.render import render
+    from mcrender.render import Strata, _chunk_values, render
 
     scene = scenes.cornell_box(resolution=(16, 16))
     result = render(
@@ -370,6 +370,36 @@ def test_render_is_bitwise_identical_on_two_devices(tmp_path, cornell_renders):
     one_device = cornell_renders["mis"]
     assert np.array_equal(image, one_device.image)
     assert np.array_equal(variance, one_device.variance)
+
+
+@pytest.mark.parametrize(
+    "integrator",
+    [
+        PathTracer(strategy="mis", max_depth=None, rr="throughput", lanes=100),
+        PathTracer(strategy="explicit", max_depth=5, rr="albedo", rr_depth=2, lanes=333),
+    ],
+    ids=["mis-rr-100-lanes", "explicit-albedo-333-lanes"],
+)
+def test_regenerated_paths_equal_the_vmapped_per_sample_kernel(cornell, integrator):
+    # `PathTracer.sample_values` (what a concrete render runs: lanes of paths, a finished
+    # path's lane starting the next sample, at most lanes / 4 new ones per iteration)
+    # against `vmap(radiance)` (what a differentiated render runs), sample by sample:
+    # 1024 samples over 100 or 333 lanes exercise the refill budget and idle lanes. Equal
+    # up to float rounding (the two programs' fusions contract multiply-adds
+    # differently): measured max relative difference 1.6e-5.
+    pixels = jnp.arange(16 * 16, dtype=jnp.uint32)
+    strata = Strata.for_spp(4)
+
+    def values(traced):
+        return jax.jit(
+            lambda key: _chunk_values(
+                cornell, integrator, key, pixels, jnp.uint32(0), 4, strata, "box", traced=traced
+            )
+        )(_key(20))
+
+    regenerated, vmapped = np.asarray(values(False)), np.asarray(values(True))
+    assert np.all(np.isfinite(regenerated)) and np.any(regenerated > 0)
+    np.testing.assert_allclose(regenerated, vmapped, rtol=1e-4, atol=1e-6)
 
 
 # ----------------------------------------------------------------------------------
@@ -559,6 +589,7 @@ def test_nonfinite_samples_are_counted_exactly(furnace):
         (dict(max_depth=0), "max_depth"),
         (dict(max_depth=2.5), "max_depth"),
         (dict(rr_depth=0), "rr_depth"),
+        (dict(lanes=0), "lanes"),
     ],
 )
 def test_configuration_errors_name_the_argument(kwargs, match):

@@ -8,14 +8,17 @@ averages them.
 """
 
 import abc
+from collections.abc import Callable
+from typing import NamedTuple
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 
 from mcrender import rng
-from mcrender._typing import RGB, Array, Float, PRNGKey, Scalar, UInt32, Vec3
+from mcrender._typing import RGB, Array, Float, Int, PRNGKey, Scalar, UInt32, Vec3
 
-__all__ = ["AbstractIntegrator", "Sampler"]
+__all__ = ["AbstractIntegrator", "CameraSample", "Sampler"]
 
 
 class Sampler(eqx.Module):
@@ -36,6 +39,15 @@ class Sampler(eqx.Module):
         return rng.uniform(rng.stream(self.key, purpose), counters, num_dims)
 
 
+class CameraSample(NamedTuple):
+    """A camera ray `origin + t direction` at `time`, and its sample's random numbers."""
+
+    origin: Vec3
+    direction: Vec3
+    time: Scalar
+    sampler: Sampler
+
+
 class AbstractIntegrator(eqx.Module):
     """An estimator of the radiance arriving along a camera ray.
 
@@ -49,3 +61,25 @@ class AbstractIntegrator(eqx.Module):
         self, scene, origin: Vec3, direction: Vec3, time: Scalar, sampler: Sampler
     ) -> tuple[RGB, dict]:
         """One sample of `L(origin, -direction)`: `(rgb, aux)` with `aux` a dict of extras."""
+
+    def sample_values(
+        self, scene, camera_sample: Callable[[Int[Array, ""]], CameraSample], num_samples: int
+    ) -> Float[Array, "num_samples 3"]:
+        """The values `L̂` of camera samples `j = 0, …, num_samples - 1` (forward only).
+
+        `camera_sample(j)` gives sample `j`'s ray and random numbers (a per-sample
+        function, vmappable). `mcrender.render` calls this for each chunk of a concrete
+        render; the value of sample `j` depends on `j` alone, never on `num_samples`.
+        The default vmaps `radiance`; an integrator may schedule its work otherwise
+        (the path tracer regenerates finished paths) as long as every sample's value
+        stays the same function of its random numbers. Differentiable renders vmap
+        `radiance` itself.
+        """
+        return jax.vmap(lambda j: _radiance_of(self, scene, camera_sample(j)))(
+            jnp.arange(num_samples, dtype=jnp.int32)
+        )
+
+
+def _radiance_of(integrator: AbstractIntegrator, scene, sample: CameraSample) -> RGB:
+    """`integrator.radiance` of one camera sample, without its aux dict."""
+    return integrator.radiance(scene, *sample)[0]

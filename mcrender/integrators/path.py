@@ -182,6 +182,7 @@ class PathTracer(AbstractIntegrator):
     rr_depth: int = eqx.field(static=True, default=3)
     depth_bound: int = eqx.field(static=True, default=64)
     adjoint: str = eqx.field(static=True, default="autodiff")
+    lanes: int = eqx.field(static=True, default=16384)
 
     def __check_init__(self):
         if self.adjoint not in ADJOINTS:
@@ -195,7 +196,7 @@ class PathTracer(AbstractIntegrator):
             raise ValueError(
                 f"`rr` (Russian roulette) must be None, 'throughput' or 'albedo', got {self.rr!r}."
             )
-        for name in ("rr_depth", "depth_bound"):
+        for name in ("rr_depth", "depth_bound", "lanes"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"`{name}` must be a positive int, got {value!r}.")
@@ -242,6 +243,69 @@ class PathTracer(AbstractIntegrator):
             return _replay_radiance(self, parameters, rest, origin, direction, time, sampler)
         path = self._trace(scene, origin, direction, time, sampler)
         return path.radiance, {"depth": path.depth, "escaped": path.escaped}
+
+    def sample_values(self, scene, camera_sample, num_samples: int):
+        """The values of camera samples `0, …, num_samples - 1`, finished paths regenerated.
+
+        The same per-sample estimate as `radiance` (the same `_step`), scheduled as a
+        wavefront of `lanes` paths in flight: every iteration traces one segment of
+        every lane's path, and a lane whose path has ended writes its value and starts
+        the next camera sample (path regeneration). The lanes stay busy, where the
+        vmapped `radiance` runs `num_segments` iterations for every path, ended or not
+        (on the Cornell box, paths end after 3.9 of 8 segments on average). A `while`
+        loop over a data-dependent number of iterations: forward only, which is what
+        `mcrender.render` uses it for (differentiated renders vmap `radiance`).
+        """
+        lanes = min(self.lanes, num_samples)
+        refills = max(1, lanes // 4)  # new paths per iteration (about lanes / 4.6 end)
+        park = _parking_ray(scene)
+
+        def fresh(j):
+            """A lane starting sample `j`, or an idle lane (a parked ray) for `j >= n`."""
+            sample = camera_sample(jnp.minimum(j, num_samples - 1))
+            idle = j >= num_samples
+            path = _camera_path(
+                jnp.where(idle, park[0], sample.origin), jnp.where(idle, park[1], sample.direction)
+            )
+            return path._replace(active=~idle), sample.time
+
+        def vertex(j, segment, path, si):
+            sampler = camera_sample(jnp.minimum(j, num_samples - 1)).sampler
+            return self._vertex(scene, sampler, park, segment, path, si)
+
+        def iteration(carry):
+            j, segment, path, time, next_j, values = carry
+            si = scene.intersect(path.origin, path.direction, time)
+            path = jax.vmap(vertex)(j, segment, path, si)
+            done = ~path.active
+            slot = jnp.where(done & (j < num_samples), j, num_samples)
+            values = values.at[slot].set(path.radiance, mode="drop")
+            # The r-th ended lane starts sample next_j + r, for r < refills; the others
+            # wait idle for the next iteration.
+            rank = jnp.cumsum(done, dtype=jnp.int32) - 1
+            refill = done & (rank < refills)
+            new_j = jnp.minimum(next_j + jnp.arange(refills, dtype=jnp.int32), num_samples)
+            start, start_time = materialize(jax.vmap(fresh)(new_j), scene.faces)
+            take = jnp.minimum(rank, refills - 1)
+            idle, _ = fresh(jnp.int32(num_samples))
+            path = jax.tree.map(
+                lambda s, i, p: _select(refill, s[take], _select(done, i[None], p)),
+                start,
+                idle,
+                path,
+            )
+            time = jnp.where(refill, start_time[take], time)
+            j = jnp.where(refill, new_j[take], jnp.where(done, num_samples, j))
+            segment = jnp.where(done, 0, segment + 1)
+            next_j = next_j + jnp.minimum(jnp.sum(done, dtype=jnp.int32), refills)
+            return j, segment, path, time, next_j, values
+
+        j = jnp.arange(lanes, dtype=jnp.int32)
+        path, time = jax.vmap(fresh)(j)
+        values = jnp.zeros((num_samples, 3), jnp.float32)
+        carry = (j, jnp.zeros(lanes, jnp.int32), path, time, jnp.int32(lanes), values)
+        carry = jax.lax.while_loop(lambda c: jnp.any(c[0] < num_samples), iteration, carry)
+        return carry[-1]
 
     def _trace(self, scene, origin: Vec3, direction: Vec3, time: Scalar, sampler) -> _Path:
         """The path's final state after the loop over `num_segments` segments."""
@@ -390,6 +454,11 @@ class PathTracer(AbstractIntegrator):
 # ----------------------------------------------------------------------------------
 # Helpers
 # ----------------------------------------------------------------------------------
+
+
+def _select(mask: Bool[Array, " n"], a: Array, b: Array) -> Array:
+    """`a` where `mask`, else `b`, for `(n, ...)` arrays."""
+    return jnp.where(mask.reshape(mask.shape + (1,) * (a.ndim - 1)), a, b)
 
 
 def _camera_path(origin: Vec3, direction: Vec3) -> _Path:
