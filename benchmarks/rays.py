@@ -97,15 +97,16 @@ def vmapped_intersect(bvh, origins, directions):
     return jax.tree.map(lambda x: x[:, 0], hit)
 
 
-def measure(name, vertices, faces, ray_sets, *, repeats, trimesh_rays, vmapped=()):
+def measure(name, vertices, faces, ray_sets, *, repeats, trimesh_rays, vmapped=(), dense=None):
     import trimesh
     from embreex import rtcore_scene
     from embreex.mesh_construction import TriangleMesh
     from trimesh.ray.ray_triangle import RayMeshIntersector
 
     start = time.perf_counter()
-    bvh = build_bvh(vertices, faces)
+    bvh = build_bvh(vertices, faces, dense=dense)
     build_s = time.perf_counter() - start
+    name = f"{name} ({len(faces):,} tris, {'dense' if bvh.dense else 'tree'})"
     start = time.perf_counter()
     embree = rtcore_scene.EmbreeScene()
     TriangleMesh(embree, vertices[faces].astype(np.float32))
@@ -144,7 +145,7 @@ def measure(name, vertices, faces, ray_sets, *, repeats, trimesh_rays, vmapped=(
         rates["trimesh"] = _best_rate(lambda: caster.intersects_first(o[:m], d[:m]), m, 1)  # noqa: B023
         rows.append(
             dict(
-                scene=f"{name} ({len(faces):,} tris)",
+                scene=name,
                 rays=f"{ray_name} ({n:,})",
                 hit=float(np.mean(prim >= 0)),
                 agree=float(agree),
@@ -179,13 +180,21 @@ def main():
     sphere_v, sphere_f = make_displaced_sphere(72)
     cornell_name, cornell_v, cornell_f = cornell_mesh()
     rows = []
-    for name, v, f, vmapped in (
-        ("displaced sphere", sphere_v, sphere_f, ("incoherent",)),
-        (cornell_name, cornell_v, cornell_f, ()),
+    for name, v, f, vmapped, dense in (
+        ("displaced sphere", sphere_v, sphere_f, ("incoherent",), None),
+        (cornell_name, cornell_v, cornell_f, (), False),  # the tree walk, for comparison
+        (cornell_name, cornell_v, cornell_f, (), None),  # dense: the default at 32 triangles
     ):
         ray_sets = {"incoherent": incoherent_rays(rng, v, n), "camera": camera_rays(v, n)}
         rows += measure(
-            name, v, f, ray_sets, repeats=repeats, trimesh_rays=trimesh_rays, vmapped=vmapped
+            name,
+            v,
+            f,
+            ray_sets,
+            repeats=repeats,
+            trimesh_rays=trimesh_rays,
+            vmapped=vmapped,
+            dense=dense,
         )
 
     start = time.perf_counter()
@@ -215,7 +224,33 @@ def main():
         f"BVH build of {len(big_f):,} triangles: {big_build_s:.1f} s "
         f"(mesh generation {mesh_s:.1f} s)."
     )
+    print()
+    dense_crossover(rng, n // 4, repeats)
 
 
-if __name__ == "__main__":
-    main()
+def dense_crossover(rng, n, repeats):
+    """Closest-hit Mrays/s of the dense loop vs the tree walk on random triangle soups
+    (incoherent rays), the measurement behind `DENSE_TRIANGLES`."""
+    print("| triangles | tree Mrays/s | dense Mrays/s | dense / tree | dense compile s |")
+    print("|---|---|---|---|---|")
+    for count in (16, 32, 48, 64, 96, 128, 192, 256):
+        centers = rng.uniform(-1.0, 1.0, (count, 1, 3))
+        v = (centers + 0.3 * rng.normal(size=(count, 3, 3))).reshape(-1, 3).astype(np.float32)
+        f = np.arange(3 * count, dtype=np.int32).reshape(-1, 3)
+        o, d = (jnp.asarray(a) for a in incoherent_rays(rng, v, n))
+        rates, compile_s = {}, 0.0
+        for dense in (False, True):
+            bvh = build_bvh(v, f, dense=dense)
+            start = time.perf_counter()
+            compiled = jax.jit(intersect).lower(bvh, o, d).compile()
+            compile_s = time.perf_counter() - start
+            rates[dense] = _best_rate(
+                lambda: compiled(bvh, o, d).t.block_until_ready(),  # noqa: B023
+                n,
+                repeats,
+            )
+        print(
+            f"| {count} | {rates[False] / 1e6:.2f} | {rates[True] / 1e6:.2f} | "
+            f"{rates[True] / rates[False]:.2f} | {compile_s:.1f} |",
+            flush=True,
+        )

@@ -19,14 +19,14 @@ a value (and re-reads its strided inputs) in each of its consumers; the children
 pushed on the stack are written as one window per lane.
 
 **Dense traversal** (`bvh.dense`, the default for small meshes): every ray is tested
-against every triangle, `DENSE_GROUP` triangles unrolled per iteration of a loop over
-the mesh, on tiles of `DENSE_TILE` rays. Only the running closest `t` and triangle row
-are carried, so a tile's ray constants and the running minimum stay in registers
-(carrying the barycentrics too, or looping one triangle at a time, made every
-iteration a round trip through memory and ran 1.5-3x slower); the barycentrics are
-recomputed for the winner. On the 32-triangle Cornell box this is 4.5x the tree walk.
-Ties in `t` go to the first triangle in `tri_data` order (the tree walk keeps the
-first one it finds); both are closest hits.
+against every triangle, on tiles of `DENSE_TILE` rays: a mesh of at most `DENSE_UNROLL`
+triangles in one unrolled block, a larger one in a loop over blocks of `DENSE_GROUP`.
+Only the running closest `t` and triangle row are carried, so a tile's ray constants
+and the running minimum stay in registers (carrying the barycentrics too, or looping
+one triangle at a time, made every test a round trip through memory and ran 1.5-3x
+slower); the barycentrics are recomputed for the winner. On the 32-triangle Cornell box
+this is 5x the tree walk. Ties in `t` go to the first triangle in `tri_data` order (the
+tree walk keeps the first one it finds); both are closest hits.
 
 Under `vmap` (the integrators' per-sample kernels call `intersect` with one ray)
 a `custom_vmap` rule flattens the vmapped rays into one batch for the pool
@@ -240,8 +240,11 @@ def stack_capacity(bvh: BVH) -> int:
     return (bvh.width - 1) * (bvh.depth + 1) + 2
 
 
-DENSE_GROUP = 32
-"""Triangles tested per iteration of the dense loop (unrolled: compile time grows with it)."""
+DENSE_UNROLL = 32
+"""Meshes of at most this many triangles are tested in one unrolled block, without a loop."""
+
+DENSE_GROUP = 8
+"""Triangles tested per iteration of the dense loop over larger meshes (unrolled)."""
 
 DENSE_TILE = 4096
 """Rays per tile of the dense loop (a tile's ray constants stay in cache)."""
@@ -267,7 +270,9 @@ def _trace_dense(bvh: BVH, origins, directions, t_max):
     t_max = jnp.pad(t_max, (0, pad))
     rows = bvh.tri_data
     count = rows.shape[0]
-    group = min(DENSE_GROUP, count)
+    # Unrolled in registers at once where it fits; a loop over blocks of 32 ran 30x slower
+    # (XLA unrolls short loops: the 96-test chain spilled, and compiled for 13 s).
+    group = count if count <= DENSE_UNROLL else DENSE_GROUP
     rows = jnp.pad(rows, ((0, -count % group), (0, 0)))
     groups = rows.reshape(-1, group, rows.shape[1])
     ray = materialize(
