@@ -42,6 +42,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from mcrender import rng
 from mcrender._typing import Array, UInt32
+from mcrender._xla import materialize
 from mcrender.integrators.base import AbstractIntegrator, CameraSample, Sampler
 
 __all__ = [
@@ -159,13 +160,21 @@ def _camera_sample(scene, key, pixel, sample, strata, pixel_filter) -> CameraSam
     """The camera ray of sample `sample` of pixel `pixel`, and its random numbers."""
     width, _ = scene.camera.resolution
     sampler = Sampler(key=key, pixel=pixel, sample=sample)
-    offset = rng.uniform(rng.stream(key, "strata"), pixel, 1)[0]
-    offset = (offset * (strata.n * strata.n).astype(jnp.float32)).astype(jnp.uint32)
-    u = film_position(sampler.uniforms("film", 2), sample, offset, strata, pixel_filter)
-    xy = jnp.stack([(pixel % width).astype(jnp.float32), (pixel // width).astype(jnp.float32)])
-    origin, direction, t = scene.camera.generate_ray(
-        xy + u, sampler.uniforms("lens", 2), sampler.uniforms("time", 1)[0]
+    # Materialized (`mcrender._xla`): XLA's CPU backend would re-hash them in each of the
+    # ray's coordinates.
+    offset, u_film, u_lens, u_time = materialize(
+        (
+            rng.uniform(rng.stream(key, "strata"), pixel, 1)[0],
+            sampler.uniforms("film", 2),
+            sampler.uniforms("lens", 2),
+            sampler.uniforms("time", 1)[0],
+        ),
+        scene.faces,
     )
+    offset = (offset * (strata.n * strata.n).astype(jnp.float32)).astype(jnp.uint32)
+    u = film_position(u_film, sample, offset, strata, pixel_filter)
+    xy = jnp.stack([(pixel % width).astype(jnp.float32), (pixel // width).astype(jnp.float32)])
+    origin, direction, t = scene.camera.generate_ray(xy + u, u_lens, u_time)
     return CameraSample(origin, direction, t, sampler)
 
 

@@ -69,12 +69,17 @@ bound `depth_bound = B` (default 64): the bounded loop truncates at `B` segments
 bias of the tail above, `≤ ρ_max^B max(L_e) / (1 - ρ_max)` (`0.8^64 ≈ 6e-7`
 relative; the furnace tests check the truncated sum exactly).
 
-**Vectorization.** The kernel traces *one* camera sample; `mcrender.render` vmaps
-it. The segments are traced by a `lax.fori_loop` of fixed length (reverse-mode
-differentiable), every path running every iteration with an `active` mask;
-terminated paths (and unused shadow rays) trace "parked" rays outside the scene's
-bounding box, which the traversal rejects at the root (this halves the cost of the
-iterations after most paths have ended). The random numbers are materialized once
+**Vectorization.** The kernel traces *one* camera sample (`radiance`); vmapped, the
+segments are traced by a `lax.fori_loop` of fixed length (reverse-mode
+differentiable), every path running every iteration with an `active` mask, ended paths
+(and unused shadow rays) tracing "parked" rays outside the scene's bounding box, which
+the traversal rejects at the root. That is what differentiated renders run. A
+concrete render runs `sample_values` instead: a wavefront of `lanes` paths in a
+`while` loop, where a lane whose path has ended writes its value and starts the next
+camera sample (path regeneration), so no iteration is spent on ended paths (on the
+Cornell box at depth 8 a path ends after 3.9 segments on average; the fixed loop ran 8
+for every path). Both run the same `_step`, and every sample's value is the same
+function of its random numbers. The random numbers are materialized once
 (`mcrender._xla.materialize`, as `Scene` does for hits and light and BSDF samples):
 XLA's CPU backend would otherwise re-hash them in every consumer. Random numbers come from
 `sampler.uniforms(purpose, n, bounce)`, purposes `"light"` (3 uniforms), `"bsdf"`
@@ -104,6 +109,9 @@ RR_MODES = (None, "throughput", "albedo")
 
 ADJOINTS = ("autodiff", "replay")
 """Reverse mode: JAX's own (stores every vertex), or replaying each path (O(1) in depth)."""
+
+_REFILL_DIVISOR = 4
+"""A wavefront iteration starts at most `lanes / _REFILL_DIVISOR` new paths."""
 
 _MAX_SURVIVAL = 0.95
 """The largest roulette survival probability (Mitsuba's cap): paths always may end."""
@@ -163,14 +171,17 @@ class PathTracer(AbstractIntegrator):
       go through the replay adjoint's `custom_vjp` (JAX raises): use
       `adjoint="autodiff"` there (forward mode keeps no per-vertex values anyway).
 
+    - `lanes`: paths in flight in a concrete render's wavefront (`sample_values`;
+      default 8192: on the Cornell box at 256 x 256, 4 spp, 1.00/0.94/0.86 M paths/s
+      with 8k/16k/32k lanes on two CPU devices, 576k/572k/540k with 4k/8k/16k on one).
+
     !!! note "Why no roulette by default"
-        Under `vmap` every path runs all `num_segments` iterations of the loop, and a
-        terminated path (tracing parked rays) costs nearly as much as a live one:
-        on the Cornell box at 64 x 64, MIS runs 103k paths/s with `max_depth=8`, 16k
-        with `max_depth=None` and roulette, 14k with `max_depth=64` and none.
-        Roulette thus saves little time at a fixed `max_depth` and adds variance;
-        its use here is `max_depth=None`, the unbiased estimate of the whole series,
-        at the price of `depth_bound` iterations per path.
+        Roulette adds variance to save time; at `max_depth=8` on the Cornell box it
+        saves little (a path ends after 3.9 segments on average without it, 2.4 with
+        `rr_depth=3`), and the benchmark against Mitsuba measures both. Its main use here
+        is `max_depth=None`, the unbiased estimate of the whole series. (Differentiated
+        renders run every path for all `num_segments` iterations, ended or not, so
+        there `max_depth=None` costs `depth_bound` iterations per path.)
 
     The aux dict holds `depth` (the number of surface vertices the path found) and
     `escaped` (whether its last ray left the scene).
@@ -182,7 +193,7 @@ class PathTracer(AbstractIntegrator):
     rr_depth: int = eqx.field(static=True, default=3)
     depth_bound: int = eqx.field(static=True, default=64)
     adjoint: str = eqx.field(static=True, default="autodiff")
-    lanes: int = eqx.field(static=True, default=16384)
+    lanes: int = eqx.field(static=True, default=8192)
 
     def __check_init__(self):
         if self.adjoint not in ADJOINTS:
@@ -257,7 +268,7 @@ class PathTracer(AbstractIntegrator):
         `mcrender.render` uses it for (differentiated renders vmap `radiance`).
         """
         lanes = min(self.lanes, num_samples)
-        refills = max(1, lanes // 4)  # new paths per iteration (about lanes / 4.6 end)
+        refills = max(1, lanes // _REFILL_DIVISOR)
         park = _parking_ray(scene)
 
         def fresh(j):
@@ -388,6 +399,9 @@ class PathTracer(AbstractIntegrator):
             survive = sampler.uniforms("roulette", 1, i)[0] < q
             extend = extend & (survive | ~roulette)
             beta = jnp.where(roulette, safe_divide(beta, q), beta)
+            # Materialized: every field of the next path state selects on `extend`, and
+            # each would otherwise re-hash the roulette's random number and redo `q`.
+            extend, beta = materialize((extend, beta), scene.faces)
 
         return path._replace(
             origin=jnp.where(extend, si.spawn_ray(wi), park[0]),
