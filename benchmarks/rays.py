@@ -254,3 +254,7 @@ def dense_crossover(rng, n, repeats):
             f"{rates[True] / rates[False]:.2f} | {compile_s:.1f} |",
             flush=True,
         )
+
+
+if __name__ == "__main__":
+    main()
