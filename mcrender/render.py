@@ -15,7 +15,9 @@ and stays unbiased after any number of samples (`Strata`).
 
 Work is laid out as (pixels × a chunk of samples): one jitted function per
 scene shape and chunk size evaluates a chunk (a last, shorter chunk compiles
-once more), and the host adds its values to per-pixel float64 sums of `L` and
+once more; the integrator schedules the chunk's samples, `sample_values`: the path
+tracer regenerates ended paths, a differentiated render vmaps `radiance`), and the
+host adds its values to per-pixel float64 sums of `L` and
 `L²` in sample order, so memory is bounded by the chunk and the image is
 bitwise independent of the chunking. Pixels are sharded over `jax.devices()`, each
 device evaluating its own pixels (`shard_map`: no cross-device work until the values
