@@ -27,14 +27,14 @@ import numpy as np
 from mcrender._typing import Array, Float, Int
 
 MAX_LEAF_SIZE = 16
+"""Largest allowed `max_leaf_size`."""
 
 DENSE_TRIANGLES = 64
 """Meshes of at most this many triangles are traversed densely by default (`build_bvh`):
 testing a ray against every triangle of a small mesh, in registers, beats walking the
-tree (random soups, one core: 4-5x up to 32 triangles, tested in one unrolled block;
-1.5x at 48, 1.1x at 64, even at 96-128; benchmarks/RESULTS.md).
+tree (random soups, one core: 2-5x up to 32 triangles, tested in one unrolled block;
+1.2-1.5x at 48, 1.1-1.2x at 64, even at 96-128; benchmarks/RESULTS.md).
 """
-"""Largest allowed `max_leaf_size`."""
 
 
 class BVH(eqx.Module):

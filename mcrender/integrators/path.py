@@ -281,8 +281,12 @@ class PathTracer(AbstractIntegrator):
             return path._replace(active=~idle), sample.time
 
         def vertex(j, segment, path, si):
+            # The sampler is rebuilt from `j` (the camera ray's work is dead code): carried
+            # per lane, its key would be batched and every stream derived per lane (-11%).
             sampler = camera_sample(jnp.minimum(j, num_samples - 1)).sampler
             return self._vertex(scene, sampler, park, segment, path, si)
+
+        idle, _ = fresh(jnp.int32(num_samples))
 
         def iteration(carry):
             j, segment, path, time, next_j, values = carry
@@ -298,7 +302,6 @@ class PathTracer(AbstractIntegrator):
             new_j = jnp.minimum(next_j + jnp.arange(refills, dtype=jnp.int32), num_samples)
             start, start_time = materialize(jax.vmap(fresh)(new_j), scene.faces)
             take = jnp.minimum(rank, refills - 1)
-            idle, _ = fresh(jnp.int32(num_samples))
             path = jax.tree.map(
                 lambda s, i, p: _select(refill, s[take], _select(done, i[None], p)),
                 start,
