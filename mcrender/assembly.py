@@ -33,9 +33,6 @@ from mcrender.materials import MaterialTable
 
 __all__ = ["Mesh", "MovingMesh", "SceneError", "assemble"]
 
-_REFLECTANCE_FIELDS = ("albedo", "reflectance", "kd", "ks")
-"""BSDF fields that are reflectances, validated to lie in [0, 1]."""
-
 
 class SceneError(ValueError):
     """An invalid scene; the message names the problem and the file (or constructor)."""
@@ -161,6 +158,32 @@ def _assemble(parts) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | N
     )
 
 
+_DOMAIN_RULES = {
+    "reflectance": (
+        lambda x: (x >= 0) & (x <= 1),
+        "outside [0, 1]; a reflectance must lie in [0, 1] to conserve energy",
+    ),
+    "exponent": (lambda x: x >= 0, "below 0; a lobe exponent must be >= 0"),
+    "scale": (lambda x: x > 0, "not positive; a scale must be > 0"),
+    "ior": (lambda x: x > 0, "not positive; an index of refraction must be > 0"),
+}
+"""Per parameter domain (`AbstractBSDF.parameter_domains`): the valid values, and why."""
+
+
+def _check_parameters(bsdf: AbstractBSDF, where: str) -> None:
+    """Every parameter of `bsdf` is finite and in its domain, or `SceneError` naming it."""
+    for field, domain in type(bsdf).parameter_domains.items():
+        value = getattr(bsdf, field)
+        if isinstance(value, jax.core.Tracer):
+            continue
+        value = np.asarray(value)
+        valid, reason = _DOMAIN_RULES[domain]
+        if not np.all(np.isfinite(value)):
+            raise SceneError(f"{where} has a non-finite {field} {value.tolist()}.")
+        if not np.all(valid(value)):
+            raise SceneError(f"{where} has {field} {value.tolist()} {reason}.")
+
+
 def _check_materials(bsdfs, names, emission, source) -> np.ndarray:
     """Validate the BSDFs' reflectances and the emission table; return `(K, 3)` emission."""
     if len(bsdfs) == 0:
@@ -171,16 +194,7 @@ def _check_materials(bsdfs, names, emission, source) -> np.ndarray:
                 f"{source}: material {k} ({names[k]!r}) is a {type(bsdf).__name__}, "
                 "not a BSDF (an mcrender.bsdf model)."
             )
-        for field in _REFLECTANCE_FIELDS:
-            value = getattr(bsdf, field, None)
-            if value is None or isinstance(value, jax.core.Tracer):
-                continue
-            value = np.asarray(value)
-            if not (np.all(np.isfinite(value)) and np.all(value >= 0) and np.all(value <= 1)):
-                raise SceneError(
-                    f"{source}: material {k} ({names[k]!r}) has {field} {value.tolist()} "
-                    "outside [0, 1]; a reflectance must lie in [0, 1] to conserve energy."
-                )
+        _check_parameters(bsdf, f"{source}: material {k} ({names[k]!r})")
     if emission is None:
         return np.zeros((len(bsdfs), 3))
     table = np.asarray(emission, np.float64)
@@ -371,6 +385,7 @@ def assemble(
         sky=sky,
         num_triangles=f.shape[0],
         scene_radius=0.5 * float(np.linalg.norm(hi - lo)),
+        scene_center=0.5 * (lo + hi),
         strategy=light_selection,
     )
     vertex_normals = None

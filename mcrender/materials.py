@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mcrender._typing import RGB, Array, Bool, Float, Int, Scalar, Vec3
-from mcrender.bsdf import AbstractBSDF, Dielectric, detached_sample
+from mcrender.bsdf import RADIANCE, AbstractBSDF, BSDFSample, TransportMode, detached_sample
 
 __all__ = ["MaterialTable"]
 
@@ -50,7 +50,7 @@ class MaterialTable(eqx.Module):
     - `sampling`: tuple of `AbstractBSDF` (same structures) or `None`.
     - `names`: tuple of material names (static).
     - `two_sided`: per material, whether shading flips the frame to the side of `wo`
-      (static; `False` for dielectrics).
+      (static; default: the model's own `two_sided`, `False` for dielectrics).
     """
 
     bsdfs: tuple[AbstractBSDF, ...]
@@ -79,7 +79,7 @@ class MaterialTable(eqx.Module):
         self.two_sided = (
             tuple(bool(x) for x in two_sided)
             if two_sided is not None
-            else tuple(not isinstance(b, Dielectric) for b in bsdfs)
+            else tuple(type(b).two_sided for b in bsdfs)
         )
 
     def __len__(self) -> int:
@@ -115,20 +115,27 @@ class MaterialTable(eqx.Module):
         """`fn` of the material's detached *sampling* BSDF (`dispatch` otherwise)."""
         return _dispatch(self._samplers(), material_id, fn)
 
-    def eval(self, material_id: Int[Array, ""], wi: Vec3, wo: Vec3) -> RGB:
-        """`f(wi, wo)` of the material's BSDF, without the cosine (local frame)."""
-        return self.dispatch(material_id, lambda b: b.eval(wi, wo))
+    def eval(
+        self, material_id: Int[Array, ""], wi: Vec3, wo: Vec3, mode: TransportMode = RADIANCE
+    ) -> RGB:
+        """`f(wi, wo)` of the material's BSDF in `mode`, without the cosine (local frame)."""
+        return self.dispatch(material_id, lambda b: b.f(wi, wo, mode))
 
     def pdf(self, material_id: Int[Array, ""], wi: Vec3, wo: Vec3) -> Scalar:
         """The solid-angle density of the material's `sample` producing `wi` (detached)."""
         return self.dispatch_sampling(material_id, lambda b: b.pdf(wi, wo))
 
     def sample(
-        self, material_id: Int[Array, ""], u: Float[Array, "3"], wo: Vec3
-    ) -> tuple[Vec3, RGB, Scalar]:
-        """`(wi, weight = f cos / pdf, pdf)` (local frame), differentiable as described above."""
+        self,
+        material_id: Int[Array, ""],
+        u: Float[Array, "3"],
+        wo: Vec3,
+        mode: TransportMode = RADIANCE,
+    ) -> BSDFSample:
+        """A `BSDFSample` (local frame, weight `f cos / pdf` in `mode`), differentiable as
+        described above."""
         pairs = tuple(zip(self.bsdfs, self._samplers(), strict=True))
-        return _dispatch(pairs, material_id, lambda pair: detached_sample(*pair, u, wo))
+        return _dispatch(pairs, material_id, lambda pair: detached_sample(*pair, u, wo, mode))
 
     def is_delta(self, material_id: Int[Array, ""]) -> Bool[Array, ""]:
         """Whether the material's BSDF is a Dirac delta (mirror, smooth glass)."""

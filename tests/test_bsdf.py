@@ -137,7 +137,9 @@ def _pdf_pairs(bsdf, wi, wo):
 
 @jax.jit
 def _sample_batch(bsdf, u, wo):
-    return jax.vmap(bsdf.sample, in_axes=(0, None))(u, wo)
+    """`(wi, weight, pdf)` of the `BSDFSample`s of a batch of uniforms."""
+    s = jax.vmap(bsdf.sample, in_axes=(0, None))(u, wo)
+    return s.wi, s.weight, s.pdf
 
 
 @jax.jit
@@ -157,7 +159,7 @@ def _parameter_gradients(bsdf, wi, wo, u):
     def total(b):
         f = jax.vmap(b.eval)(wi, wo)
         pdf = jax.vmap(b.pdf)(wi, wo)
-        _, weight, _ = jax.vmap(b.sample)(u, wo)
+        weight = jax.vmap(b.sample)(u, wo).weight
         return jnp.sum(f) + jnp.sum(pdf) + jnp.sum(weight)
 
     return jax.grad(total)(bsdf)
@@ -538,7 +540,8 @@ def test_mirror_reflects_exactly():
     rng = np.random.default_rng([SEED, 9])
     wo = _random_directions(rng, 1000)
     u = jax.random.uniform(_key(9), (1000, 3))
-    wi, weight, pdf = (np.asarray(a) for a in jax.vmap(bsdf.sample)(u, _f32(wo)))
+    s = jax.vmap(bsdf.sample)(u, _f32(wo))
+    wi, weight, pdf = (np.asarray(a) for a in (s.wi, s.weight, s.pdf))
     above = wo[:, 2] > 0
     np.testing.assert_array_equal(wi, np.asarray(_f32(wo)) * np.array([-1, -1, 1], np.float32))
     np.testing.assert_array_equal(
@@ -646,8 +649,8 @@ def test_dielectric_gradients_are_finite():
     u = jax.random.uniform(_key(15), (wo.shape[0], 3))
 
     def total(eta):
-        _, weight, pdf = jax.vmap(Dielectric(eta).sample)(u, _f32(wo))
-        return jnp.sum(weight) + jnp.sum(pdf)
+        s = jax.vmap(Dielectric(eta).sample)(u, _f32(wo))
+        return jnp.sum(s.weight) + jnp.sum(s.pdf)
 
     for eta in (1.0, 1.5, 2.4):
         assert np.isfinite(float(jax.grad(total)(eta)))

@@ -235,6 +235,8 @@ class OneOf(AbstractBSDF):
 
     is_delta: ClassVar[bool] = False
     is_reciprocal: ClassVar[bool] = True
+    two_sided: ClassVar[bool] = True
+    parameter_domains: ClassVar[dict] = {}
 
     def _switch(self, fn):
         return jax.lax.switch(self.index, [lambda m=m: fn(m) for m in self.models])
@@ -245,8 +247,8 @@ class OneOf(AbstractBSDF):
     def pdf(self, wi, wo):
         return self._switch(lambda m: m.pdf(wi, wo))
 
-    def sample(self, u, wo):
-        return self._switch(lambda m: m.sample(u, wo))
+    def sample(self, u, wo, mode="radiance"):
+        return self._switch(lambda m: m.sample(u, wo, mode))
 
     def directional_albedo(self, wo):
         return self._switch(lambda m: m.directional_albedo(wo))

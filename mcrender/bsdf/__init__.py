@@ -1,11 +1,20 @@
 """BSDF models: per-sample kernels in the local shading frame (normal +z).
 
 Every model implements `AbstractBSDF`: `eval(wi, wo)` (f without the cosine),
-`pdf(wi, wo)` (solid angle), `sample(u, wo) -> (wi, weight, pdf)` and
+`pdf(wi, wo)` (solid angle), `sample(u, wo, mode) -> BSDFSample` and
 `directional_albedo(wo)`; lift them with `jax.vmap`.
 """
 
-from mcrender.bsdf.base import AbstractBSDF, detached_sample
+from mcrender.bsdf.base import (
+    IMPORTANCE,
+    PARAMETER_DOMAINS,
+    RADIANCE,
+    TRANSPORT_MODES,
+    AbstractBSDF,
+    BSDFSample,
+    TransportMode,
+    detached_sample,
+)
 from mcrender.bsdf.blinn_phong import BlinnPhong
 from mcrender.bsdf.dielectric import Dielectric, fresnel_dielectric
 from mcrender.bsdf.lambert import Lambert
@@ -24,7 +33,13 @@ from mcrender.bsdf.modified_phong import ModifiedPhong
 from mcrender.bsdf.phong import Phong
 
 __all__ = [
+    "IMPORTANCE",
+    "PARAMETER_DOMAINS",
+    "RADIANCE",
+    "TRANSPORT_MODES",
     "AbstractBSDF",
+    "BSDFSample",
+    "TransportMode",
     "BlinnPhong",
     "Dielectric",
     "Lambert",

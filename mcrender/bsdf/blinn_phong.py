@@ -45,7 +45,10 @@ import jax.numpy as jnp
 from mcrender import warp
 from mcrender._typing import RGB, Array, Float, Scalar, Vec3
 from mcrender.bsdf.base import (
+    RADIANCE,
     AbstractBSDF,
+    BSDFSample,
+    TransportMode,
     _as_rgb,
     _as_scalar,
     _sample_mixture,
@@ -90,6 +93,12 @@ class BlinnPhong(AbstractBSDF):
 
     is_delta: ClassVar[bool] = False
     is_reciprocal: ClassVar[bool] = True
+    two_sided: ClassVar[bool] = True
+    parameter_domains: ClassVar[dict[str, str]] = {
+        "kd": "reflectance",
+        "ks": "reflectance",
+        "exponent": "exponent",
+    }
 
     def eval(self, wi: Vec3, wo: Vec3) -> RGB:
         """`kd / pi + ks pdf_h(h) / (4 (wo . h) max(cos_i, cos_o))`, 0 off the support."""
@@ -105,11 +114,12 @@ class BlinnPhong(AbstractBSDF):
         mixture = p_s * _specular_pdf(wi, wo, self.exponent) + (1.0 - p_s) * diffuse
         return jnp.where(_upper(wi, wo), mixture, 0.0)
 
-    def sample(self, u: Float[Array, "3"], wo: Vec3) -> tuple[Vec3, RGB, Scalar]:
+    def sample(self, u: Float[Array, "3"], wo: Vec3, mode: TransportMode = RADIANCE) -> BSDFSample:
         """Reflect `wo` about a sampled `h` if `u[0] < p_s`, else cosine; `f cos / pdf`."""
         h = warp.square_to_blinn_phong_half(u[1:3], self.exponent)
         reflected = 2.0 * dot(wo, h) * h - wo
-        return _sample_mixture(self, u, wo, _specular_probability(self.kd, self.ks), reflected)
+        p_s = _specular_probability(self.kd, self.ks)
+        return _sample_mixture(self, u, wo, p_s, reflected, mode)
 
     def directional_albedo(self, wo: Vec3) -> RGB:
         """Upper bound `kd + ks` (see the module docstring for the proof)."""

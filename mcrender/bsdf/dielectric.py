@@ -36,7 +36,15 @@ import equinox as eqx
 import jax.numpy as jnp
 
 from mcrender._typing import RGB, Array, Float, Scalar, Vec3
-from mcrender.bsdf.base import AbstractBSDF, _as_scalar
+from mcrender.bsdf.base import (
+    IMPORTANCE,
+    RADIANCE,
+    AbstractBSDF,
+    BSDFSample,
+    TransportMode,
+    _as_scalar,
+    _check_mode,
+)
 from mcrender.bsdf.mirror import mirror_direction
 from mcrender.frame import safe_sqrt
 
@@ -104,6 +112,8 @@ class Dielectric(AbstractBSDF):
 
     is_delta: ClassVar[bool] = True
     is_reciprocal: ClassVar[bool] = False
+    two_sided: ClassVar[bool] = False
+    parameter_domains: ClassVar[dict[str, str]] = {"eta": "ior"}
 
     def eval(self, wi: Vec3, wo: Vec3) -> RGB:
         """0: a delta BSDF has no value for a given pair of directions."""
@@ -113,14 +123,18 @@ class Dielectric(AbstractBSDF):
         """0: the delta directions have no solid-angle density."""
         return jnp.zeros((), dtype=self.eta.dtype)
 
-    def sample(self, u: Float[Array, "3"], wo: Vec3) -> tuple[Vec3, RGB, Scalar]:
-        """Reflect if `u[0] < F` (`weight = 1`, `pdf = F`), else refract
-        (`weight = 1 / eta_rel^2`, `pdf = 1 - F`)."""
+    def sample(self, u: Float[Array, "3"], wo: Vec3, mode: TransportMode = RADIANCE) -> BSDFSample:
+        """Reflect if `u[0] < F` (`weight = 1`, `pdf = F`), else refract (`pdf = 1 - F`,
+        `weight = 1 / eta_rel^2` for radiance, 1 for importance; `eta = eta_rel`)."""
+        _check_mode(mode)
         F, cos_t, eta_rel, side = _event(wo, self.eta)
         reflect = u[0] < F
         wi = jnp.where(reflect, mirror_direction(wo), _refract(wo, cos_t, eta_rel, side))
-        weight = jnp.where(reflect, 1.0, 1.0 / (eta_rel * eta_rel))
-        return wi, jnp.broadcast_to(weight, (3,)), jnp.where(reflect, F, 1.0 - F)
+        refracted = 1.0 if mode == IMPORTANCE else 1.0 / (eta_rel * eta_rel)
+        weight = jnp.where(reflect, 1.0, refracted)
+        pdf = jnp.where(reflect, F, 1.0 - F)
+        eta = jnp.where(reflect, 1.0, eta_rel)
+        return BSDFSample(wi, jnp.broadcast_to(weight, (3,)), pdf, jnp.array(True), eta)
 
     def directional_albedo(self, wo: Vec3) -> RGB:
         """Exact expected weight: `F + (1 - F) / eta_rel^2` (radiance transport)."""

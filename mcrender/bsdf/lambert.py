@@ -16,7 +16,14 @@ import jax.numpy as jnp
 
 from mcrender import warp
 from mcrender._typing import RGB, Array, Float, Scalar, Vec3
-from mcrender.bsdf.base import AbstractBSDF, _as_rgb, _upper
+from mcrender.bsdf.base import (
+    RADIANCE,
+    AbstractBSDF,
+    BSDFSample,
+    TransportMode,
+    _as_rgb,
+    _upper,
+)
 
 __all__ = ["Lambert"]
 
@@ -34,6 +41,8 @@ class Lambert(AbstractBSDF):
 
     is_delta: ClassVar[bool] = False
     is_reciprocal: ClassVar[bool] = True
+    two_sided: ClassVar[bool] = True
+    parameter_domains: ClassVar[dict[str, str]] = {"albedo": "reflectance"}
 
     def eval(self, wi: Vec3, wo: Vec3) -> RGB:
         """`rho / pi` where both directions are above the surface, else 0."""
@@ -43,12 +52,13 @@ class Lambert(AbstractBSDF):
         """`cos theta_i / pi` (solid angle) where both directions are above, else 0."""
         return jnp.where(_upper(wi, wo), warp.square_to_cosine_hemisphere_pdf(wi), 0.0)
 
-    def sample(self, u: Float[Array, "3"], wo: Vec3) -> tuple[Vec3, RGB, Scalar]:
+    def sample(self, u: Float[Array, "3"], wo: Vec3, mode: TransportMode = RADIANCE) -> BSDFSample:
         """Cosine-weighted `wi` from `u[1:3]`; `weight = rho`, `pdf = cos theta_i / pi`."""
         wi = warp.square_to_cosine_hemisphere(u[1:3])
         ok = _upper(wi, wo)
-        weight = jnp.where(ok, self.albedo, 0.0)
-        return wi, weight, jnp.where(ok, warp.square_to_cosine_hemisphere_pdf(wi), 0.0)
+        pdf = jnp.where(ok, warp.square_to_cosine_hemisphere_pdf(wi), 0.0)
+        weight = jnp.where(ok, self.albedo, 0.0)  # reciprocal: the same in both modes
+        return BSDFSample(wi, weight, pdf, jnp.array(False), jnp.ones((), pdf.dtype))
 
     def directional_albedo(self, wo: Vec3) -> RGB:
         """Exact: `rho` for `wo` above the surface, 0 below."""

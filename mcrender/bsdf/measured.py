@@ -67,7 +67,7 @@ import numpy as np
 
 from mcrender import warp
 from mcrender._typing import RGB, Array, Float, Scalar, Vec3
-from mcrender.bsdf.base import AbstractBSDF, _upper
+from mcrender.bsdf.base import RADIANCE, AbstractBSDF, BSDFSample, TransportMode, _sampled, _upper
 from mcrender.frame import dot, safe_normalize, safe_sqrt, spherical_direction
 from mcrender.warp import PiecewiseConstant2D
 
@@ -305,6 +305,8 @@ class Measured(AbstractBSDF):
 
     is_delta: ClassVar[bool] = False
     is_reciprocal: ClassVar[bool] = True
+    two_sided: ClassVar[bool] = True
+    parameter_domains: ClassVar[dict[str, str]] = {"scale": "scale"}
 
     def __init__(
         self, table, *, sampling_resolution: tuple[int, int, int] = (16, 64, 64), scale=1.0
@@ -365,7 +367,7 @@ class Measured(AbstractBSDF):
         density = (1.0 - upper) * self._node_pdf(nodes[0], p) + upper * self._node_pdf(nodes[1], p)
         return jnp.where(_upper(wi, wo), density / (2.0 * jnp.pi), 0.0)
 
-    def sample(self, u: Float[Array, "3"], wo: Vec3) -> tuple[Vec3, RGB, Scalar]:
+    def sample(self, u: Float[Array, "3"], wo: Vec3, mode: TransportMode = RADIANCE) -> BSDFSample:
         """`u[0]` picks a `theta_o` node, `u[1:3]` samples its table; weight `f cos / pdf`."""
         n_o = self._num_nodes
         nodes, upper = _theta_o_nodes(wo, n_o)
@@ -374,10 +376,7 @@ class Measured(AbstractBSDF):
         y = jnp.clip(p[1] * n_o - node, 0.0, 1.0)  # back to the node's own square
         cos_o, sin_o = _azimuth(wo)
         wi = _rotate_z(_square_to_hemisphere(jnp.stack([p[0], y])), cos_o, sin_o)
-        pdf = self.pdf(wi, wo)
-        ok = pdf > 0
-        weight = self.eval(wi, wo) * (wi[2] / jnp.where(ok, pdf, 1.0))
-        return wi, jnp.where(ok, weight, 0.0), jnp.where(ok, pdf, 0.0)
+        return _sampled(self, wi, wo, self.pdf(wi, wo), mode)
 
     def directional_albedo(self, wo: Vec3) -> RGB:
         """Tabulated estimate of `int f cos dw_i`, linear in `theta_o` between the nodes."""

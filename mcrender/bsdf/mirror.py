@@ -18,7 +18,7 @@ import equinox as eqx
 import jax.numpy as jnp
 
 from mcrender._typing import RGB, Array, Float, Scalar, Vec3
-from mcrender.bsdf.base import AbstractBSDF, _as_rgb
+from mcrender.bsdf.base import RADIANCE, AbstractBSDF, BSDFSample, TransportMode, _as_rgb
 
 __all__ = ["Mirror", "mirror_direction"]
 
@@ -41,6 +41,8 @@ class Mirror(AbstractBSDF):
 
     is_delta: ClassVar[bool] = True
     is_reciprocal: ClassVar[bool] = True
+    two_sided: ClassVar[bool] = True
+    parameter_domains: ClassVar[dict[str, str]] = {"reflectance": "reflectance"}
 
     def eval(self, wi: Vec3, wo: Vec3) -> RGB:
         """0: a delta BSDF has no value for a given pair of directions."""
@@ -50,11 +52,12 @@ class Mirror(AbstractBSDF):
         """0: the delta direction has no solid-angle density."""
         return jnp.zeros((), dtype=self.reflectance.dtype)
 
-    def sample(self, u: Float[Array, "3"], wo: Vec3) -> tuple[Vec3, RGB, Scalar]:
+    def sample(self, u: Float[Array, "3"], wo: Vec3, mode: TransportMode = RADIANCE) -> BSDFSample:
         """`wi = m(wo)`, `weight = R`, `pdf = 1` (discrete); fails for `wo` below."""
         ok = wo[2] > 0
-        weight = jnp.where(ok, self.reflectance, 0.0)
-        return mirror_direction(wo), weight, jnp.where(ok, 1.0, 0.0)
+        weight = jnp.where(ok, self.reflectance, 0.0)  # reciprocal: the same in both modes
+        pdf = jnp.where(ok, 1.0, 0.0).astype(weight.dtype)
+        return BSDFSample(mirror_direction(wo), weight, pdf, jnp.array(True), jnp.ones_like(pdf))
 
     def directional_albedo(self, wo: Vec3) -> RGB:
         """Exact: `R` for `wo` above the surface, 0 below."""

@@ -26,7 +26,10 @@ import jax.numpy as jnp
 
 from mcrender._typing import RGB, Array, Float, Scalar, Vec3
 from mcrender.bsdf.base import (
+    RADIANCE,
     AbstractBSDF,
+    BSDFSample,
+    TransportMode,
     _as_rgb,
     _as_scalar,
     _cos_power,
@@ -59,6 +62,12 @@ class ModifiedPhong(AbstractBSDF):
 
     is_delta: ClassVar[bool] = False
     is_reciprocal: ClassVar[bool] = True
+    two_sided: ClassVar[bool] = True
+    parameter_domains: ClassVar[dict[str, str]] = {
+        "kd": "reflectance",
+        "ks": "reflectance",
+        "exponent": "exponent",
+    }
 
     def eval(self, wi: Vec3, wo: Vec3) -> RGB:
         """`kd / pi + ks (r + 2) / (2 pi) cos^r alpha`, 0 off the support."""
@@ -73,9 +82,9 @@ class ModifiedPhong(AbstractBSDF):
         """Mixture pdf (solid angle): `p_s (r+1)/(2 pi) cos^r alpha + (1-p_s) cos theta_i/pi`."""
         return _phong_mixture_pdf(wi, wo, _specular_probability(self.kd, self.ks), self.exponent)
 
-    def sample(self, u: Float[Array, "3"], wo: Vec3) -> tuple[Vec3, RGB, Scalar]:
+    def sample(self, u: Float[Array, "3"], wo: Vec3, mode: TransportMode = RADIANCE) -> BSDFSample:
         """Lobe around `m(wo)` if `u[0] < p_s`, else cosine; weight `f cos / pdf`."""
-        return _sample_phong_mixture(self, u, wo, self.exponent)
+        return _sample_phong_mixture(self, u, wo, self.exponent, mode)
 
     def directional_albedo(self, wo: Vec3) -> RGB:
         """Upper bound `kd + ks`, exact at normal incidence."""

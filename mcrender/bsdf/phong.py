@@ -31,7 +31,10 @@ import jax.numpy as jnp
 from mcrender import warp
 from mcrender._typing import RGB, Array, Float, Scalar, Vec3
 from mcrender.bsdf.base import (
+    RADIANCE,
     AbstractBSDF,
+    BSDFSample,
+    TransportMode,
     _as_rgb,
     _as_scalar,
     _cos_power,
@@ -59,11 +62,11 @@ def _phong_mixture_pdf(wi: Vec3, wo: Vec3, p_s: Scalar, exponent: Scalar) -> Sca
 
 
 def _sample_phong_mixture(
-    bsdf: AbstractBSDF, u: Float[Array, "3"], wo: Vec3, exponent: Scalar
-) -> tuple[Vec3, RGB, Scalar]:
+    bsdf: AbstractBSDF, u: Float[Array, "3"], wo: Vec3, exponent: Scalar, mode: TransportMode
+) -> BSDFSample:
     """The Phong-lobe-or-cosine mixture sample of `Phong` and `ModifiedPhong`."""
     lobe = to_world(warp.square_to_phong_lobe(u[1:3], exponent), mirror_direction(wo))
-    return _sample_mixture(bsdf, u, wo, _specular_probability(bsdf.kd, bsdf.ks), lobe)
+    return _sample_mixture(bsdf, u, wo, _specular_probability(bsdf.kd, bsdf.ks), lobe, mode)
 
 
 @final
@@ -85,6 +88,12 @@ class Phong(AbstractBSDF):
 
     is_delta: ClassVar[bool] = False
     is_reciprocal: ClassVar[bool] = False
+    two_sided: ClassVar[bool] = True
+    parameter_domains: ClassVar[dict[str, str]] = {
+        "kd": "reflectance",
+        "ks": "reflectance",
+        "exponent": "exponent",
+    }
 
     def eval(self, wi: Vec3, wo: Vec3) -> RGB:
         """`kd / pi + ks (r + 1) / (2 pi) cos^r alpha / cos theta_i`, 0 off the support."""
@@ -101,9 +110,9 @@ class Phong(AbstractBSDF):
         """Mixture pdf (solid angle): `p_s (r+1)/(2 pi) cos^r alpha + (1-p_s) cos theta_i/pi`."""
         return _phong_mixture_pdf(wi, wo, _specular_probability(self.kd, self.ks), self.exponent)
 
-    def sample(self, u: Float[Array, "3"], wo: Vec3) -> tuple[Vec3, RGB, Scalar]:
+    def sample(self, u: Float[Array, "3"], wo: Vec3, mode: TransportMode = RADIANCE) -> BSDFSample:
         """Lobe around `m(wo)` if `u[0] < p_s`, else cosine; weight `f cos / pdf`."""
-        return _sample_phong_mixture(self, u, wo, self.exponent)
+        return _sample_phong_mixture(self, u, wo, self.exponent, mode)
 
     def directional_albedo(self, wo: Vec3) -> RGB:
         """Upper bound `kd + ks` (exact at normal incidence; the lobe's horizon cut lowers it)."""

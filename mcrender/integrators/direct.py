@@ -139,8 +139,8 @@ def _material_shading(si, normal: Vec3, material: AbstractBSDF) -> _ShadingPoint
     wo_local = to_local(si.wo, normal)
 
     def sample(u):
-        wi_local, weight, pdf = detached_sample(material, material, u, wo_local)
-        return to_world(wi_local, normal), weight, pdf
+        s = detached_sample(material, material, u, wo_local)
+        return to_world(s.wi, normal), s.weight, s.pdf
 
     return _ShadingPoint(
         si=si,
@@ -152,6 +152,11 @@ def _material_shading(si, normal: Vec3, material: AbstractBSDF) -> _ShadingPoint
     )
 
 
+def _triple(sample) -> tuple[Vec3, RGB, Scalar]:
+    """`(wi, weight, pdf)` of a `BSDFSample`."""
+    return sample.wi, sample.weight, sample.pdf
+
+
 def _scene_shading(scene, si) -> _ShadingPoint:
     """The scene material of hit `si` (frame: `scene.shading_frame_normal(si)`)."""
     flags = {bool(type(b).is_delta) for b in scene.materials.bsdfs}
@@ -161,7 +166,7 @@ def _scene_shading(scene, si) -> _ShadingPoint:
         is_delta=flags.pop() if len(flags) == 1 else scene.bsdf_is_delta(si),
         eval=lambda wi: scene.bsdf_eval(si, wi),
         pdf=lambda wi: scene.bsdf_pdf(si, wi),
-        sample=lambda u: scene.bsdf_sample(si, u),
+        sample=lambda u: _triple(scene.bsdf_sample(si, u)),
     )
 
 
