@@ -27,7 +27,7 @@ from mcrender import warp
 from mcrender._typing import Array, Bool, Scalar, Vec2, Vec3
 from mcrender.frame import dot, safe_normalize
 
-__all__ = ["Camera", "CameraError"]
+__all__ = ["Camera", "CameraConnection", "CameraError"]
 
 
 class CameraError(ValueError):
@@ -236,6 +236,109 @@ class Camera(eqx.Module):
         visible = (z > 0) & (x >= 0) & (x < width) & (y >= 0) & (y < height)
         return jnp.stack([x, y]), visible
 
+    def lens_area(self) -> Scalar:
+        """`A_lens = pi r^2` of the thin lens; 1 for a pinhole (a positional delta)."""
+        return jnp.where(self.aperture_radius > 0, jnp.pi * self.aperture_radius**2, 1.0)
+
+    def raster_of_ray(self, lens_point: Vec3, direction: Vec3) -> tuple[Vec2, Bool[Array, ""]]:
+        """The raster position from which `generate_ray` makes the ray `lens_point + t direction`.
+
+        Every ray through one raster point meets the focal plane at the same point
+        `q` (thin lens; a pinhole's rays all start at the eye): `q` is where the ray
+        crosses the plane at `focus_distance` along `forward`, and the raster position is
+        `q` projected through the lens center (`project`). For a pinhole the focal plane
+        can be any: this is `project(eye + direction)`.
+
+        **Returns:** `(pixel_xy, in_front)`: raster coordinates (anywhere on the film's
+        plane, possibly off the image) and whether the ray goes forward.
+        """
+        along = dot(direction, self.forward)
+        in_front = along > 0
+        t = self.focus_distance / jnp.where(in_front, along, 1.0)
+        q = lens_point + t * direction
+        width, height = self.resolution
+        rel = q - self.eye
+        z = jnp.where(in_front, dot(rel, self.forward), 1.0)
+        sx = dot(rel, self.right) / z
+        sy = dot(rel, self.up) / z
+        x = 0.5 * width * (1.0 + sx / (self.tan_half_fov * self.aspect))
+        y = 0.5 * height * (1.0 - sy / self.tan_half_fov)
+        return jnp.stack([x, y]), in_front
+
+    def on_film(self, pixel_xy: Vec2, margin: float = 0.0) -> Bool[Array, ""]:
+        """Whether a raster position lies on the image, widened by `margin` pixels per side."""
+        width, height = self.resolution
+        x, y = pixel_xy[0], pixel_xy[1]
+        return (x >= -margin) & (x < width + margin) & (y >= -margin) & (y < height + margin)
+
+    def we(self, direction: Vec3) -> Scalar:
+        r"""The importance `W_e(x_lens, ω) = 1 / (A A_lens cos^4 θ)` of a ray leaving the lens.
+
+        `A = film_area()`, `A_lens = lens_area()` and `cos θ = ω . forward`; 0 behind the
+        camera. Normalized over the film and the lens, `∫_lens ∫_film W_e cos θ dω dA = 1`
+        (for a pinhole, the lens integral is the delta's): the density of
+        `generate_ray`'s rays for a uniform raster point and lens point, divided by
+        `cos θ`. A pixel's importance is `num_pixels h_q(p) W_e` (`mcrender.film`). Whether
+        the ray reaches the film is the caller's test (`raster_of_ray`, `on_film`).
+        """
+        cos = dot(direction, self.forward)
+        safe_cos = jnp.where(cos > 0, cos, 1.0)
+        return jnp.where(cos > 0, 1.0 / (self.film_area() * self.lens_area() * safe_cos**4), 0.0)
+
+    def pdf_we(self, direction: Vec3) -> tuple[Scalar, Scalar]:
+        """`(pdf_pos, pdf_dir)` of `generate_ray` making a ray along `direction`.
+
+        The lens point's area density `1 / A_lens` (1 for a pinhole's delta) and the
+        direction's solid-angle density `1 / (A cos^3 θ)` for a uniform raster position
+        (0 behind the camera). Callers check that the ray reaches the film.
+        """
+        cos = dot(direction, self.forward)
+        safe_cos = jnp.where(cos > 0, cos, 1.0)
+        pdf_dir = jnp.where(cos > 0, 1.0 / (self.film_area() * safe_cos**3), 0.0)
+        return 1.0 / self.lens_area(), pdf_dir
+
+    def sample_wi(self, ref_point: Vec3, u: Vec2, margin: float = 0.0) -> "CameraConnection":
+        r"""A point on the lens seen from a scene point: the camera end of a connection.
+
+        The lens point `x_l` is uniform on the lens disk (`square_to_uniform_disk_concentric`,
+        the warp `generate_ray` uses; the eye itself for a pinhole), with area density
+        `1 / A_lens`, converted to solid angle at `ref_point`: `pdf = d^2 / (A_lens cos θ_l)`
+        (`cos θ_l = ω . forward` at the lens). With `W_e = we(ω)`, the estimator of the
+        camera end of a path is `W_e / pdf = 1 / (A cos^3 θ d^2)` (times the scene end's
+        throughput and scattering, and the visibility of the segment).
+
+        **Arguments:**
+
+        - `ref_point`: the scene point.
+        - `u`: two uniforms for the lens point (ignored for a pinhole).
+        - `margin`: raster positions up to `margin` pixels off the image still count (the
+          pixel filter's radius: a splat there reaches pixels on the image).
+
+        **Returns:**
+
+        A `CameraConnection`; `importance = 0` and `pdf = 0` when the point is behind the
+        camera or its raster position is off the (widened) film.
+        """
+        lens = warp.square_to_uniform_disk_concentric(jnp.asarray(u, jnp.float32))
+        lens_point = self.eye + self.aperture_radius * (lens[0] * self.right + lens[1] * self.up)
+        to_ref = ref_point - lens_point
+        d2 = dot(to_ref, to_ref)
+        distance = jnp.sqrt(jnp.where(d2 > 0, d2, 1.0))
+        omega = to_ref / distance  # leaving the lens
+        raster, in_front = self.raster_of_ray(lens_point, omega)
+        cos = dot(omega, self.forward)
+        ok = (d2 > 0) & in_front & (cos > 0) & self.on_film(raster, margin)
+        pdf = d2 / (self.lens_area() * jnp.where(ok, cos, 1.0))
+        return CameraConnection(
+            raster=raster,
+            importance=jnp.where(ok, self.we(omega), 0.0),
+            pdf=jnp.where(ok, pdf, 0.0),
+            direction=-omega,
+            distance=distance,
+            point=lens_point,
+            normal=self.forward,
+        )
+
     def film_area(self) -> Scalar:
         """The area of the image rectangle on the plane at unit distance: `4 tan^2(fov/2) a`."""
         return 4.0 * self.tan_half_fov**2 * self.aspect
@@ -261,6 +364,31 @@ class Camera(eqx.Module):
         _, visible = self.project(self.eye + direction)
         safe_cos = jnp.where(cos > 0, cos, 1.0)
         return jnp.where(visible & (cos > 0), 1.0 / (self.film_area() * safe_cos**4), 0.0)
+
+
+class CameraConnection(eqx.Module):
+    """The camera end of a connection from a scene point (`Camera.sample_wi`).
+
+    **Fields:**
+
+    - `raster`: the raster position the connection lands on.
+    - `importance`: `W_e` of the ray from the lens point towards the scene point (0 when
+      the connection fails: behind the camera, off the film).
+    - `pdf`: the solid-angle density of the lens point seen from the scene point (0 on
+      failure).
+    - `direction`: the unit direction from the scene point towards the lens point.
+    - `distance`: the distance between them.
+    - `point`: the lens point.
+    - `normal`: the lens's normal, the camera's `forward`.
+    """
+
+    raster: Vec2
+    importance: Scalar
+    pdf: Scalar
+    direction: Vec3
+    distance: Scalar
+    point: Vec3
+    normal: Vec3
 
 
 def _host_vec3(x, name: str) -> np.ndarray:

@@ -40,11 +40,12 @@ import numpy as np
 
 from mcrender import warp
 from mcrender._typing import RGB, Array, Bool, Float, Int, Scalar, Vec3
-from mcrender.frame import dot
+from mcrender.frame import coordinate_system, dot, safe_divide, to_world
 
 __all__ = [
     "AreaLights",
     "ConstantSky",
+    "EmittedRay",
     "Emitters",
     "LightSample",
     "PointLights",
@@ -201,7 +202,9 @@ class Emitters(eqx.Module):
     - `triangle_to_light`: `(F,)` index into `area` of each scene triangle, `-1` for a
       non-emissive triangle.
     - `selection`: a `PiecewiseConstant1D` over the global light indices.
-    - `scene_radius`: radius of the scene's bounding sphere (for the sky's power).
+    - `scene_radius`: radius `R` of the scene's bounding sphere (for the sky's power and
+      its emitted rays).
+    - `scene_center`: the bounding sphere's center (where the sky's emitted rays aim).
     - `strategy`: `"power"` or `"uniform"` light selection (static).
     """
 
@@ -212,6 +215,7 @@ class Emitters(eqx.Module):
     selection: warp.PiecewiseConstant1D | None
     # An array, not a static field: scenes that differ only in size share compiled code.
     scene_radius: Float[Array, ""]
+    scene_center: Float[Array, "3"]
     strategy: str = eqx.field(static=True)
 
     @classmethod
@@ -223,6 +227,7 @@ class Emitters(eqx.Module):
         sky: ConstantSky | None,
         num_triangles: int,
         scene_radius: float,
+        scene_center=(0.0, 0.0, 0.0),
         strategy: str = "power",
     ) -> "Emitters":
         """Assemble the lights and build the selection distribution on the host.
@@ -235,7 +240,7 @@ class Emitters(eqx.Module):
 
         - `point`, `area`, `sky`: the lights, each optional (`None`).
         - `num_triangles`: the scene's triangle count `F` (for `triangle_to_light`).
-        - `scene_radius`: the radius of the scene's bounding sphere.
+        - `scene_radius`, `scene_center`: the scene's bounding sphere.
         - `strategy`: `"power"` or `"uniform"`.
 
         **Returns:**
@@ -258,6 +263,7 @@ class Emitters(eqx.Module):
             triangle_to_light=jnp.asarray(triangle_to_light),
             selection=None,
             scene_radius=jnp.asarray(scene_radius, jnp.float32),
+            scene_center=jnp.asarray(scene_center, jnp.float32),
             strategy=strategy,
         )
         return emitters.rebuild_selection()
@@ -487,6 +493,169 @@ class Emitters(eqx.Module):
             )
             pdf = jnp.where(triangle_id < 0, sky_pdf, pdf)
         return pdf
+
+    # ----- emission from the lights (light paths) -----------------------------------
+
+    def sample_le(self, u: Float[Array, "5"]) -> "EmittedRay":
+        r"""Sample a ray leaving a light: pick a light, a point on it and a direction.
+
+        `u[0]` picks light `l` with probability `pmf(l)` (`selection`), `u[1:3]` the
+        point and `u[3:5]` the direction:
+
+        - area light (triangle `j`): `y` uniform on the triangle, `pdf_pos = pmf / A_j`;
+          `ω` cosine-distributed about the emitting normal, `pdf_dir = cos θ / π`;
+          `radiance = L_e`;
+        - point light: `y = x_l` (a positional delta: `pdf_pos = pmf`), `ω` uniform on
+          the sphere, `pdf_dir = 1 / (4 π)`; `radiance` is the intensity `I`;
+        - sky: `ω` uniform on the sphere (`pdf_dir = 1 / (4 π)`) and `y` uniform on the
+          disk of radius `R` perpendicular to `ω` through `c - R ω` (`c`, `R` the
+          bounding sphere), `pdf_pos = pmf / (π R²)`: every line of direction `ω`
+          through the scene crosses that disk once; `radiance = L_sky`.
+
+        The emitted power is estimated without bias by `radiance |cos θ| / (pdf_pos
+        pdf_dir)` (`cos θ = 1` for point lights and the sky): `E = Σ_l Φ_l` with
+        `Φ = π A L_e` per area light and `4 π I` per point light; for the sky, the flux
+        through any disk of radius `R` about `c` from one side, `π L · π R²`, is what the
+        rays crossing it carry.
+
+        **Arguments:**
+
+        - `u`: five uniforms in [0, 1).
+
+        **Returns:**
+
+        An `EmittedRay` (pdfs 0 without lights).
+        """
+        if self.num_lights == 0:
+            raise ValueError(
+                "The scene has no light to start a light path from: add emission to a "
+                "material, a PointLights or a ConstantSky."
+            )
+        light, pmf, _ = self.selection.sample_discrete(u[0])
+        light = light.astype(jnp.int32)
+        p, e = self.num_point, self.num_area
+        candidates = []
+        if self.point is not None:
+            candidates.append((light < p, self._emit_point(light, pmf, u[3:5])))
+        if self.area is not None:
+            is_area = (light >= p) & (light < p + e)
+            candidates.append((is_area, self._emit_area(light, pmf, u[1:3], u[3:5])))
+        if self.sky is not None:
+            candidates.append((light == p + e, self._emit_sky(light, pmf, u[1:3], u[3:5])))
+        ray = candidates[-1][1]
+        for chosen, candidate in reversed(candidates[:-1]):
+            ray = jax.tree.map(lambda a, b, c=chosen: jnp.where(c, a, b), candidate, ray)
+        return ray
+
+    def _emit_point(self, light, pmf, u_dir) -> "EmittedRay":
+        i = jnp.clip(light, 0, self.num_point - 1)
+        direction = warp.square_to_uniform_sphere(u_dir)
+        return EmittedRay(
+            origin=self.point.positions[i],
+            direction=direction,
+            radiance=self.point.intensities[i],
+            pdf_pos=pmf,
+            pdf_dir=warp.square_to_uniform_sphere_pdf(direction),
+            normal=direction,
+            light=light,
+            pmf=pmf,
+            is_point=jnp.array(True),
+            is_sky=jnp.array(False),
+        )
+
+    def _emit_area(self, light, pmf, u_pos, u_dir) -> "EmittedRay":
+        j = jnp.clip(light - self.num_point, 0, self.num_area - 1)
+        point, normal = self.area.sample_position(j, u_pos)
+        local = warp.square_to_cosine_hemisphere(u_dir)
+        return EmittedRay(
+            origin=point,
+            direction=to_world(local, normal),
+            radiance=self.area.radiance[self.area.group[j]],
+            pdf_pos=pmf / self.area.areas[j],
+            pdf_dir=warp.square_to_cosine_hemisphere_pdf(local),
+            normal=normal,
+            light=light,
+            pmf=pmf,
+            is_point=jnp.array(False),
+            is_sky=jnp.array(False),
+        )
+
+    def _emit_sky(self, light, pmf, u_pos, u_dir) -> "EmittedRay":
+        direction = warp.square_to_uniform_sphere(u_dir)
+        disk = warp.square_to_uniform_disk_concentric(u_pos)
+        s, t = coordinate_system(direction)
+        r = self.scene_radius
+        origin = self.scene_center + r * (disk[0] * s + disk[1] * t - direction)
+        return EmittedRay(
+            origin=origin,
+            direction=direction,
+            radiance=self.sky.radiance,
+            pdf_pos=pmf / (jnp.pi * r * r),
+            pdf_dir=warp.square_to_uniform_sphere_pdf(direction),
+            normal=direction,
+            light=light,
+            pmf=pmf,
+            is_point=jnp.array(False),
+            is_sky=jnp.array(True),
+        )
+
+    def pdf_le(self, light: Int[Array, ""], normal: Vec3, direction: Vec3) -> tuple[Scalar, Scalar]:
+        """`(pdf_pos, pdf_dir)` with which `sample_le` emits along `direction` from light `light`.
+
+        For an area light, `pdf_pos = pmf / A` and `pdf_dir = max(0, n . ω) / π` (`normal`
+        its emitting normal); for a point light `(pmf, 1 / (4 π))`; for the sky
+        `(pmf / (π R²), 1 / (4 π))`. `light` is the global index (`LightSample.light`).
+        """
+        if self.num_lights == 0:
+            zero = jnp.zeros((), jnp.float32)
+            return zero, zero
+        pmf = self.selection_pmf(light)
+        p, e = self.num_point, self.num_area
+        sphere = jnp.asarray(1.0 / (4.0 * jnp.pi), jnp.float32)
+        pdf_pos, pdf_dir = pmf, sphere
+        if self.area is not None:
+            is_area = (light >= p) & (light < p + e)
+            area = self.area.areas[jnp.clip(light - p, 0, e - 1)]
+            cos = dot(normal, direction)
+            pdf_pos = jnp.where(is_area, pmf / area, pdf_pos)
+            pdf_dir = jnp.where(is_area, jnp.maximum(cos, 0.0) / jnp.pi, pdf_dir)
+        if self.sky is not None:
+            r = self.scene_radius
+            pdf_pos = jnp.where(light == p + e, pmf / (jnp.pi * r * r), pdf_pos)
+        return pdf_pos, pdf_dir
+
+
+class EmittedRay(eqx.Module):
+    """A ray leaving a light (`Emitters.sample_le`), with its densities.
+
+    **Fields:**
+
+    - `origin`, `direction`: the ray (unit direction).
+    - `radiance`: `L_e(origin, direction)` (area lights, sky); the intensity `I` of a
+      point light.
+    - `pdf_pos`: the density of `origin`, light selection included: per unit area (area
+      lights; the sky's disk), or the discrete `pmf` of a point light's delta position.
+    - `pdf_dir`: the solid-angle density of `direction`.
+    - `normal`: the emitting normal (area lights); `direction` for points and the sky.
+    - `light`: the global light index; `pmf`: the probability of having picked it.
+    - `is_point`, `is_sky`: the kind of light (a delta position; a light at infinity).
+    """
+
+    origin: Vec3
+    direction: Vec3
+    radiance: RGB
+    pdf_pos: Scalar
+    pdf_dir: Scalar
+    normal: Vec3
+    light: Int[Array, ""]
+    pmf: Scalar
+    is_point: Bool[Array, ""]
+    is_sky: Bool[Array, ""]
+
+    def throughput(self) -> RGB:
+        """`radiance |cos θ| / (pdf_pos pdf_dir)`: the weight of the light path's first segment."""
+        cos = jnp.where(self.is_point | self.is_sky, 1.0, jnp.abs(dot(self.normal, self.direction)))
+        return self.radiance * safe_divide(cos, self.pdf_pos * self.pdf_dir)
 
 
 @eqx.filter_jit

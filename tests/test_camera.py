@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from mcrender import stats
 from mcrender.camera import Camera, CameraError
 
 EYE = (1.0, 2.0, 3.0)
@@ -191,3 +192,120 @@ def test_generate_ray_is_differentiable_in_the_aperture():
 
     g = jax.grad(lens_x)(jnp.float32(0.1))
     assert np.isfinite(float(g)) and float(g) > 0
+
+
+# ----------------------------------------------------------------------------------
+# The camera as the end of a connection (light tracing, BDPT)
+# ----------------------------------------------------------------------------------
+
+_sample_wi = jax.jit(
+    jax.vmap(lambda cam, x, u, m: cam.sample_wi(x, u, m), in_axes=(None, 0, 0, None))
+)
+
+
+def test_we_is_normalized_over_film_and_lens():
+    # ∫_S² W_e(ω) cos θ 1[ω reaches the film] dω = 1 / A_lens (pinhole: 1), by Monte Carlo
+    # with uniform directions (p = 1/4π); the estimator's own variance sets the threshold
+    # (|z| < 4.5: two-sided false-alarm rate 7e-6 per camera).
+    n = 400_000
+    for cam in (_camera(), _camera(aperture_radius=0.2, focus_distance=4.0)):
+        u = jax.random.uniform(jax.random.key(21), (n, 2))
+        w = jax.vmap(lambda q: jnp.stack(_sphere(q)))(u)
+        raster, ahead = jax.vmap(cam.raster_of_ray, in_axes=(None, 0))(cam.eye, w)
+        on = np.asarray(ahead & jax.vmap(cam.on_film)(raster))
+        cos = np.asarray(w @ cam.forward)
+        y = np.where(on, np.asarray(jax.vmap(cam.we)(w)) * cos * 4 * np.pi, 0.0)
+        y = y * float(cam.lens_area())
+        assert abs(y.mean() - 1.0) < 4.5 * y.std() / math.sqrt(n), (y.mean(), y.std())
+
+
+def _sphere(u):
+    z = 1.0 - 2.0 * u[0]
+    r = jnp.sqrt(jnp.maximum(0.0, 1.0 - z * z))
+    phi = 2.0 * jnp.pi * u[1]
+    return r * jnp.cos(phi), r * jnp.sin(phi), z
+
+
+def test_sample_wi_round_trips_with_generate_ray():
+    # A point on the ray through raster p (lens sample u) connects back to p with the
+    # same lens sample: pinhole and thin lens alike; and to project() for the pinhole.
+    rng = np.random.default_rng(22)
+    xy = jnp.asarray(rng.uniform([0, 0], RESOLUTION, (500, 2)), jnp.float32)
+    u_lens = jnp.asarray(rng.uniform(size=(500, 2)), jnp.float32)
+    t = jnp.asarray(rng.uniform(1.0, 8.0, 500), jnp.float32)
+    for cam in (_camera(), _camera(aperture_radius=0.15, focus_distance=3.0)):
+        origin, direction, _ = _rays(cam, xy, u_lens, jnp.zeros(500))
+        points = origin + t[:, None] * direction
+        conn = _sample_wi(cam, points, u_lens, 0.0)
+        np.testing.assert_allclose(conn.raster, xy, atol=2e-3)
+        np.testing.assert_allclose(conn.point, origin, atol=1e-5)
+        np.testing.assert_allclose(conn.direction, -direction, atol=1e-5)
+        np.testing.assert_allclose(conn.distance, t, rtol=1e-5)
+        # pdf = d² / (A_lens cos θ) and W_e / pdf = 1 / (A cos³ θ d²).
+        cos = np.asarray(direction @ cam.forward)
+        expected = np.asarray(t) ** 2 / (float(cam.lens_area()) * cos)
+        np.testing.assert_allclose(conn.pdf, expected, rtol=1e-4)
+        ratio = np.asarray(conn.importance) / np.asarray(conn.pdf)
+        film = float(cam.film_area())
+        np.testing.assert_allclose(ratio, 1.0 / (film * cos**3 * np.asarray(t) ** 2), rtol=1e-4)
+    pinhole = _camera()
+    conn = _sample_wi(pinhole, points, u_lens, 0.0)
+    projected, visible = jax.vmap(pinhole.project)(points)
+    np.testing.assert_allclose(conn.raster[visible], projected[visible], atol=1e-3)
+
+
+def test_sample_wi_fails_behind_the_camera_and_off_the_film():
+    cam = _camera()
+    behind = jnp.asarray(EYE) - 2.0 * cam.forward
+    conn = cam.sample_wi(behind, jnp.array([0.3, 0.6]))
+    assert float(conn.importance) == 0.0 and float(conn.pdf) == 0.0
+    # Just off the left edge: refused without a margin, accepted with one (filters).
+    origin, direction, _ = cam.generate_ray(jnp.array([-0.4, 20.0]))
+    point = origin + 3.0 * direction
+    assert float(cam.sample_wi(point, jnp.zeros(2)).pdf) == 0.0
+    assert float(cam.sample_wi(point, jnp.zeros(2), margin=0.5).pdf) > 0.0
+
+
+def test_lens_points_of_sample_wi_are_uniform_on_the_disk():
+    cam = _camera(aperture_radius=0.25, focus_distance=3.0)
+    target = jnp.asarray(TARGET)
+
+    def sample(key, n):  # lens points in the lens frame, mapped to the unit square
+        u = jax.random.uniform(key, (n, 2))
+        lens = _sample_wi(cam, jnp.broadcast_to(target, (n, 3)), u, 0.0).point - cam.eye[None]
+        x = lens @ cam.right / 0.25
+        y = lens @ cam.up / 0.25
+        return jnp.stack([0.5 + 0.5 * x, 0.5 + 0.5 * y], -1)
+
+    def pdf(p):  # uniform on the inscribed disk of the unit square
+        inside = (p[:, 0] - 0.5) ** 2 + (p[:, 1] - 0.5) ** 2 < 0.25
+        return jnp.where(inside, 4.0 / jnp.pi, 0.0)
+
+    result = stats.chi2_test(
+        sample,
+        pdf,
+        "square",
+        key=jax.random.key(23),
+        num_samples=100_000,
+        resolution=(16, 16),
+        significance=1e-3,
+        quadrature_points=8,
+    )
+    assert result.passed, result
+
+
+def test_pdf_we_is_the_density_of_generate_ray():
+    # Uniform raster points give directions of density 1 / (A cos³ θ): E[1 / pdf] over
+    # the film's rays is the film's solid angle, which quadrature gives independently.
+    cam = _camera()
+    rng = np.random.default_rng(24)
+    n = 200_000
+    xy = jnp.asarray(rng.uniform([0, 0], RESOLUTION, (n, 2)), jnp.float32)
+    _, direction, _ = _pinhole_rays(cam, xy)
+    pdf_pos, pdf_dir = jax.vmap(cam.pdf_we)(direction)
+    assert np.all(np.asarray(pdf_pos) == 1.0)
+    solid_angle = np.asarray(1.0 / pdf_dir)
+    a = float(cam.tan_half_fov) * cam.aspect
+    b = float(cam.tan_half_fov)
+    exact = 4.0 * math.asin(a * b / math.sqrt((1 + a * a) * (1 + b * b)))  # a rectangle's
+    assert abs(solid_angle.mean() - exact) < 4.5 * solid_angle.std() / math.sqrt(n)
