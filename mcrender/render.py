@@ -1,35 +1,34 @@
-r"""The renderer: camera samples through every pixel, processed in chunks, averaged progressively.
+r"""The renderer: samples of every pixel, processed in chunks, averaged progressively.
 
-Each pixel `p` of the image is the Monte Carlo estimate
+Each pixel `q` of the image is the Monte Carlo estimate
 
-    I_p ≈ (1/N) Σ_s L(r_{p,s}),
+    I_q ≈ (1/N) Σ_s v_{s,q},
 
-with camera rays `r_{p,s}` drawn through the pixel: the film position from the
-pixel filter (box: uniform over the pixel; tent: a tent of radius one pixel
-around its center), jittered on a √N × √N grid when N is a square (the strata
-visited in a shuffled order, see `Strata`); the lens
-point uniform on the aperture (thin lens) and the time uniform over the shutter
-(motion blur). The estimate of the *filtered* image `∫ w(x - c_p) L(x) dx` is
-unbiased for either filter, because the film position is drawn from `w` itself,
-and stays unbiased after any number of samples (`Strata`).
+`v_{s,q}` the film's value of sample `s` of pixel `q`: a camera-sample value (the
+integrator's estimate of the radiance along a camera ray drawn through the pixel) plus
+the splat image of the sample index's batch of light paths (`mcrender.film` says what
+both are, and why each sample index's values are independent). Camera rays come from
+the pixel filter (box, tent, Gaussian), jittered on a √N × √N grid when N is a square
+(`Strata`), with a lens point (thin lens) and a time over the shutter (motion blur).
 
 Work is laid out as (pixels × a chunk of samples): one jitted function per
 scene shape and chunk size evaluates a chunk (a last, shorter chunk compiles
 once more; the integrator schedules the chunk's samples, `sample_values`: the path
-tracer regenerates ended paths, a differentiated render vmaps `radiance`), and the
-host adds its values to per-pixel float64 sums of `L` and
-`L²` in sample order, so memory is bounded by the chunk and the image is
-bitwise independent of the chunking. Pixels are sharded over `jax.devices()`, each
-device evaluating its own pixels (`shard_map`: no cross-device work until the values
-are gathered); on a CPU, `use_cpu_cores()` makes one device per core. Every random
-number is a function of (key, pixel, sample, bounce, purpose) alone, so the
-image is bitwise identical on 1 and on N devices and for any chunk size.
+tracer regenerates ended paths, a differentiated render vmaps `estimate`), and the
+host adds its values to per-pixel float64 sums of `v` and `v²` in sample order, so
+memory is bounded by the chunk and the image is bitwise independent of the chunking.
+Pixels are sharded over `jax.devices()`, each device evaluating its own pixels
+(`shard_map`: no cross-device work until the values are gathered); on a CPU,
+`use_cpu_cores()` makes one device per core. Every random number is a function of
+(key, pixel, sample, bounce, purpose) alone, and each batch's splats are summed in a
+fixed order, so the image is bitwise identical on 1 and on N devices and for any chunk
+size.
 
-Non-finite samples (NaN, ±inf) are counted per pixel, replaced by 0 and
-reported with a warning: never averaged silently into the image.
+Non-finite samples (NaN, ±inf) are counted per pixel, replaced by 0 and reported with
+a warning, and splats that land off the film or are not finite are dropped and
+counted: never averaged silently into the image.
 """
 
-import math
 import os
 import sys
 import time
@@ -43,11 +42,20 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from mcrender import rng
-from mcrender._typing import Array, UInt32
-from mcrender._xla import materialize
-from mcrender.integrators.base import AbstractIntegrator, CameraSample, Sampler
+from mcrender.film import (
+    FILTERS,
+    Strata,
+    camera_sample,
+    film_position,
+    make_filter,
+    splat_image,
+    splat_image_traced,
+    tent,
+)
+from mcrender.integrators.base import AbstractIntegrator, Estimate
 
 __all__ = [
+    "FILTERS",
     "RenderResult",
     "Strata",
     "compile_seconds",
@@ -57,8 +65,6 @@ __all__ = [
     "tent",
     "use_cpu_cores",
 ]
-
-FILTERS = ("box", "tent")
 
 _COMPILE_EVENTS = (
     "/jax/core/compile/jaxpr_trace_duration",
@@ -97,6 +103,8 @@ class RenderResult(eqx.Module):
     - `spp`: samples per pixel accumulated so far.
     - `seconds`: wall time of the samples so far, excluding compilation.
     - `compile_seconds`: time spent tracing and compiling the chunk function.
+    - `dropped_splats`: splats dropped because they were not finite or lay beyond the
+      filter's reach of every pixel (0 for camera integrators).
     """
 
     image: np.ndarray
@@ -105,6 +113,7 @@ class RenderResult(eqx.Module):
     spp: int
     seconds: float
     compile_seconds: float
+    dropped_splats: int = 0
 
     @property
     def stderr(self) -> np.ndarray:
@@ -112,92 +121,26 @@ class RenderResult(eqx.Module):
         return np.sqrt(self.variance / max(self.spp, 1))
 
 
-def tent(u):
-    """Warp `u ∈ [0, 1)` to the tent density `1 - |x|` on (-1, 1) (inverse CDF)."""
-    return jnp.where(u < 0.5, jnp.sqrt(2.0 * u) - 1.0, 1.0 - jnp.sqrt(2.0 - 2.0 * u))
-
-
-class Strata(eqx.Module):
-    """The jitter grid of a render: `n × n` strata visited in a shuffled order.
-
-    Sample `s` of a pixel goes to stratum `(b + a s) mod n²`, with `b` a random
-    offset per pixel and `a` coprime to `n²` (near `0.618 n²`, so consecutive
-    samples land far apart). Over all `n²` samples every stratum is used once;
-    and since `b` is uniform, *each* sample is uniform over the pixel on its own,
-    so the image after any number of samples (a progressive snapshot) is
-    unbiased too. Traced integers: renders at different spp share compiled code.
-    """
-
-    n: UInt32[Array, ""]
-    step: UInt32[Array, ""]
-
-    @staticmethod
-    def for_spp(spp: int) -> "Strata":
-        """`n = √spp` when spp is a square (else 1: no stratification) and the step `a`."""
-        n = math.isqrt(spp)
-        n = n if n * n == spp else 1
-        count = n * n
-        step = max(1, round(0.6180339887 * count))
-        while math.gcd(step, count) != 1:
-            step += 1
-        return Strata(n=jnp.uint32(n), step=jnp.uint32(step % count if count > 1 else 0))
-
-
-def film_position(u, sample, offset, strata: Strata, pixel_filter: str):
-    """The position in the pixel (`[0, 1)²` for the box filter) of camera sample `sample`.
-
-    `u` jitters the sample inside its stratum `(offset + a·sample) mod n²` (see
-    `Strata`); then the filter's warp is applied.
-    """
-    count = strata.n * strata.n
-    stratum = (offset + strata.step * sample) % count
-    cell = jnp.stack([stratum % strata.n, stratum // strata.n]).astype(jnp.float32)
-    u = (cell + u) / strata.n.astype(jnp.float32)
-    if pixel_filter == "box":
-        return u
-    return 0.5 + tent(u)
-
-
-def _camera_sample(scene, key, pixel, sample, strata, pixel_filter) -> CameraSample:
-    """The camera ray of sample `sample` of pixel `pixel`, and its random numbers."""
-    width, _ = scene.camera.resolution
-    sampler = Sampler(key=key, pixel=pixel, sample=sample)
-    # Materialized (`mcrender._xla`): XLA's CPU backend would re-hash them in each of the
-    # ray's coordinates.
-    offset, u_film, u_lens, u_time = materialize(
-        (
-            rng.uniform(rng.stream(key, "strata"), pixel, 1)[0],
-            sampler.uniforms("film", 2),
-            sampler.uniforms("lens", 2),
-            sampler.uniforms("time", 1)[0],
-        ),
-        scene.faces,
-    )
-    offset = (offset * (strata.n * strata.n).astype(jnp.float32)).astype(jnp.uint32)
-    u = film_position(u_film, sample, offset, strata, pixel_filter)
-    xy = jnp.stack([(pixel % width).astype(jnp.float32), (pixel // width).astype(jnp.float32)])
-    origin, direction, t = scene.camera.generate_ray(xy + u, u_lens, u_time)
-    return CameraSample(origin, direction, t, sampler)
-
-
 def _chunk_values(
-    scene, integrator, key, pixels, first_sample, chunk: int, strata, filt: str, *, traced=False
-):
-    """The camera-sample values `(pixels, chunk, 3)` of samples `first_sample + [0, chunk)`.
+    scene, integrator, key, pixels, first_sample, chunk: int, strata, filt, *, traced=False
+) -> Estimate:
+    """The estimates of samples `first_sample + [0, chunk)` of every pixel in `pixels`.
 
     Sample `j = p · chunk + s` is sample `first_sample + s` of the `p`-th pixel. A
     concrete render lets the integrator schedule its samples (`sample_values`); a traced
-    one (differentiated) vmaps its per-sample `radiance`.
+    one (differentiated) vmaps its per-sample `estimate`. Returns the values as
+    `(pixels, chunk, 3)` and the splats as `(pixels, chunk, m, ...)` (or `None`).
     """
 
-    def camera_sample(j):
+    def sample_of(j):
         sample = first_sample + (j % chunk).astype(jnp.uint32)
-        return _camera_sample(scene, key, pixels[j // chunk], sample, strata, filt)
+        return camera_sample(scene, key, pixels[j // chunk], sample, strata, filt)
 
     num_samples = pixels.shape[0] * chunk
     schedule = AbstractIntegrator.sample_values if traced else type(integrator).sample_values
-    values = schedule(integrator, scene, camera_sample, num_samples)
-    return values.reshape(pixels.shape[0], chunk, 3)
+    values, splats = schedule(integrator, scene, sample_of, num_samples)
+    by_pixel = lambda x: x.reshape(pixels.shape[0], chunk, *x.shape[1:])  # noqa: E731
+    return Estimate(by_pixel(values), None if splats is None else jax.tree.map(by_pixel, splats))
 
 
 def _sharded_chunk_values(mesh, scene, integrator, key, pixels, first_sample, chunk, strata, filt):
@@ -232,14 +175,28 @@ class _Accumulator:
         self.sum = np.zeros((num_pixels, 3))
         self.sum_sq = np.zeros((num_pixels, 3))
         self.nonfinite = np.zeros(num_pixels, np.int64)
+        self.dropped_splats = 0
 
-    def add(self, values: np.ndarray) -> None:
+    def add(self, values: np.ndarray, splats=None, pixel_filter=None, resolution=None) -> None:
+        """Add a chunk: values `(pixels, chunk, 3)` and splats `(pixels, chunk, m, ...)`.
+
+        Sample `s`'s value of every pixel is its camera-sample value plus the splat image
+        of batch `s` (`mcrender.film.splat_image`).
+        """
         finite = np.all(np.isfinite(values), axis=-1)
         self.nonfinite += np.sum(~finite, axis=1)
         values = np.where(finite[..., None], values, 0.0).astype(np.float64)
         for s in range(values.shape[1]):
-            self.sum += values[:, s]
-            self.sum_sq += values[:, s] ** 2
+            value = values[:, s]
+            if splats is not None:
+                position = splats.position[:, s].reshape(-1, 2)
+                image, dropped = splat_image(
+                    pixel_filter, position, splats.value[:, s].reshape(-1, 3), resolution
+                )
+                value = value + image
+                self.dropped_splats += dropped
+            self.sum += value
+            self.sum_sq += value**2
         self.count += values.shape[1]
 
     def mean(self) -> np.ndarray:
@@ -308,10 +265,16 @@ def _check(scene, integrator, spp, chunk_spp, pixel_filter):
         raise ValueError(f"`spp` must be a positive int, got {spp!r}.")
     if chunk_spp is not None and (not isinstance(chunk_spp, int) or chunk_spp < 1):
         raise ValueError(f"`chunk_spp` must be a positive int or None, got {chunk_spp!r}.")
-    if pixel_filter not in FILTERS:
-        raise ValueError(f"`pixel_filter` must be one of {FILTERS}, got {pixel_filter!r}.")
+    make_filter(pixel_filter)  # a clear error for an unknown filter
     if hasattr(scene, "validate_for_rendering"):
         scene.validate_for_rendering()
+
+
+def _default_chunk_spp(integrator, spp: int, max_rays_per_chunk: int, num_pixels: int) -> int:
+    """Samples per pixel in one chunk: `max_rays_per_chunk` samples, fewer if each has more
+    than 8 splats (their buffers are what bounds a chunk's memory then)."""
+    samples = max_rays_per_chunk * 8 // max(8, integrator.num_splats)
+    return max(1, min(spp, samples // num_pixels))
 
 
 def render_progressive(
@@ -332,10 +295,11 @@ def render_progressive(
     width, height = scene.camera.resolution
     num_pixels = width * height
     if chunk_spp is None:
-        chunk_spp = max(1, min(spp, max_rays_per_chunk // num_pixels))
+        chunk_spp = _default_chunk_spp(integrator, spp, max_rays_per_chunk, num_pixels)
     pixels = _pixel_layout(num_pixels)
     acc = _Accumulator(num_pixels)
     strata = Strata.for_spp(spp)
+    filt = make_filter(pixel_filter)
     compile_seconds = seconds = 0.0
     for first in range(0, spp, chunk_spp):
         chunk = min(chunk_spp, spp - first)
@@ -349,13 +313,13 @@ def render_progressive(
             jnp.uint32(first),
             chunk,
             strata,
-            pixel_filter,
+            filt,
         )
-        values = _to_host(values)[:num_pixels]
+        values, splats = jax.tree.map(lambda x: _to_host(x)[:num_pixels], values)
         compiling = _compile_seconds[0] - compiled_before  # JAX's own compile-time events
         compile_seconds += compiling
+        acc.add(values, splats, filt, (width, height))
         seconds += time.perf_counter() - start - compiling
-        acc.add(values)
         yield RenderResult(
             image=acc.mean().reshape(height, width, 3).astype(np.float32),
             variance=acc.variance().reshape(height, width, 3).astype(np.float32),
@@ -363,6 +327,7 @@ def render_progressive(
             spp=acc.count,
             seconds=seconds,
             compile_seconds=compile_seconds,
+            dropped_splats=acc.dropped_splats,
         )
 
 
@@ -388,7 +353,8 @@ def render(
     - `key`: a `jax.random` key; the same key gives the bitwise-same image.
     - `chunk_spp`: samples per pixel in one compiled chunk (default: as many as
       fit `max_rays_per_chunk` camera rays). The image does not depend on it.
-    - `pixel_filter`: "box" (uniform over the pixel) or "tent" (radius one pixel).
+    - `pixel_filter`: "box" (uniform over the pixel), "tent" (radius one pixel),
+      "gaussian" (truncated, σ = 1/2, radius 3/2 pixels) or an `AbstractFilter`.
     - `progress`: print a progress bar (samples per second, time left) on stderr.
     - `callback`: called with the `RenderResult` so far after every chunk.
 
@@ -415,8 +381,9 @@ def render(
         _check(scene, integrator, spp, chunk_spp, pixel_filter)
         width, height = scene.camera.resolution
         if chunk_spp is None:
-            chunk_spp = max(1, min(spp, max_rays_per_chunk // (width * height)))
-        return _render_traced(scene, integrator, spp, key, min(chunk_spp, spp), pixel_filter)
+            chunk_spp = _default_chunk_spp(integrator, spp, max_rays_per_chunk, width * height)
+        filt = make_filter(pixel_filter)
+        return _render_traced(scene, integrator, spp, key, min(chunk_spp, spp), filt)
     rng.seed_words(key)  # a clear error for a bad key before any tracing
     result = None
     width, height = scene.camera.resolution
@@ -440,6 +407,13 @@ def render(
         warnings.warn(
             f"{bad} of {spp * width * height} samples were not finite (NaN or inf) and were "
             f"counted as 0; `RenderResult.nonfinite` shows where.",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+    if result.dropped_splats:
+        warnings.warn(
+            f"{result.dropped_splats} splats were dropped: not finite, or beyond the pixel "
+            "filter's reach of every pixel (`RenderResult.dropped_splats`).",
             RuntimeWarning,
             stacklevel=2,
         )
@@ -468,9 +442,18 @@ def _render_traced(scene, integrator, spp: int, key, chunk_spp: int, filt: str) 
     offsets = jnp.arange(0, spp, chunk_spp, dtype=jnp.uint32)
 
     def add_chunk(sums, first):
-        values = _chunk_values(
+        values, splats = _chunk_values(
             scene, integrator, key, pixels, first, chunk_spp, strata, filt, traced=True
         )
+        if splats is not None:  # each sample index's splat image, (pixels, chunk, 3)
+            images, _ = jax.vmap(
+                lambda p, v: splat_image_traced(
+                    filt, p.reshape(-1, 2), v.reshape(-1, 3), (width, height)
+                ),
+                in_axes=1,
+                out_axes=(1, 0),
+            )(splats.position, splats.value)
+            values = values + images
         in_range = ((first + jnp.arange(chunk_spp, dtype=jnp.uint32)) < spp)[None, :]
         finite = jnp.all(jnp.isfinite(values), axis=-1)
         values = jnp.where((finite & in_range)[..., None], values, 0.0)

@@ -45,10 +45,10 @@ from mcrender.assembly import (
     _rgb_tuple,
     assemble,
 )
-from mcrender.bsdf import AbstractBSDF, Lambert
+from mcrender.bsdf import IMPORTANCE, RADIANCE, AbstractBSDF, BSDFSample, Lambert
 from mcrender.camera import Camera
 from mcrender.emitters import ConstantSky, Emitters, LightSample, PointLights
-from mcrender.frame import dot, safe_normalize, to_local, to_world
+from mcrender.frame import dot, safe_divide, safe_normalize, to_local, to_world
 from mcrender.interaction import SurfaceInteraction
 from mcrender.io import SUPPORTED_FORMATS, read_mesh_file
 from mcrender.materials import MaterialTable
@@ -478,37 +478,106 @@ class Scene(eqx.Module):
 
     # ----- materials at a hit (one sample; vmap over a batch) -------------------------
 
-    def shading_frame_normal(self, si: SurfaceInteraction) -> Vec3:
+    def shading_frame_normal(self, si: SurfaceInteraction, wo: Vec3 | None = None) -> Vec3:
         """The `+z` axis of the BSDF's local frame at a hit (one sample).
 
-        The shading normal, flipped to the side of `wo` (relative to the geometric
-        normal) for two-sided materials.
+        The shading normal, flipped to the side of `wo` (default `si.wo`; relative to the
+        geometric normal) for two-sided materials.
         """
-        flip = self.materials.is_two_sided(si.material_id) & (dot(si.wo, si.geometric_normal) < 0)
+        wo = si.wo if wo is None else wo
+        flip = self.materials.is_two_sided(si.material_id) & (dot(wo, si.geometric_normal) < 0)
         return jnp.where(flip, -si.shading_normal, si.shading_normal)
 
-    def bsdf_eval(self, si: SurfaceInteraction, wi: Vec3) -> RGB:
-        """`f(wi, si.wo)` at the hit for a world direction `wi`, without the cosine."""
-        n = self.shading_frame_normal(si)
-        return self.materials.eval(si.material_id, to_local(wi, n), to_local(si.wo, n))
+    def bsdf_eval(
+        self, si: SurfaceInteraction, wi: Vec3, wo: Vec3 | None = None, mode=RADIANCE
+    ) -> RGB:
+        """`f(wi, wo)` at the hit for world directions, without the cosine (`wo`: `si.wo`).
 
-    def bsdf_pdf(self, si: SurfaceInteraction, wi: Vec3) -> Scalar:
-        """The solid-angle density of `bsdf_sample` producing the world direction `wi`."""
-        n = self.shading_frame_normal(si)
-        return self.materials.pdf(si.material_id, to_local(wi, n), to_local(si.wo, n))
-
-    def bsdf_sample(self, si: SurfaceInteraction, u: Float[Array, "3"]) -> tuple[Vec3, RGB, Scalar]:
-        """Sample a world direction `wi` at the hit: `(wi, f |cos theta_i| / pdf, pdf)`.
-
-        The cosine is taken against the shading normal (the local frame's `+z`).
+        In `mode` (`mcrender.bsdf`): for importance transport the adjoint BSDF. Without the
+        shading-normal correction: connections use `scattering`.
         """
-        n = self.shading_frame_normal(si)
-        wi_local, weight, pdf = self.materials.sample(si.material_id, u, to_local(si.wo, n))
-        return materialize((to_world(wi_local, n), weight, pdf), self.faces)
+        wo = si.wo if wo is None else wo
+        n = self.shading_frame_normal(si, wo)
+        return self.materials.eval(si.material_id, to_local(wi, n), to_local(wo, n), mode)
+
+    def bsdf_pdf(self, si: SurfaceInteraction, wi: Vec3, wo: Vec3 | None = None) -> Scalar:
+        """The solid-angle density of `bsdf_sample` producing `wi` given `wo` (`si.wo`).
+
+        The reverse density, of sampling `wo` given `wi` (bidirectional MIS), is
+        `bsdf_pdf(si, wo, wi)`.
+        """
+        wo = si.wo if wo is None else wo
+        n = self.shading_frame_normal(si, wo)
+        return self.materials.pdf(si.material_id, to_local(wi, n), to_local(wo, n))
+
+    def bsdf_sample(
+        self, si: SurfaceInteraction, u: Float[Array, "3"], wo: Vec3 | None = None, mode=RADIANCE
+    ) -> BSDFSample:
+        """Sample a world direction `wi` at the hit given `wo` (default `si.wo`).
+
+        A `BSDFSample` with `weight = f |cos theta_i| / pdf`, the cosine against the
+        shading normal (the local frame's `+z`), `f` in `mode`; for importance transport
+        on a smooth-shaded mesh the weight includes the shading-normal correction
+        (`shading_correction`).
+        """
+        wo = si.wo if wo is None else wo
+        n = self.shading_frame_normal(si, wo)
+        sample = self.materials.sample(si.material_id, u, to_local(wo, n), mode)
+        wi = to_world(sample.wi, n)
+        weight = sample.weight
+        if mode == IMPORTANCE and self.vertex_normals is not None:
+            weight = weight * self.shading_correction(si, wi, wo)
+        return materialize(sample._replace(wi=wi, weight=weight), self.faces)
+
+    def scattering(
+        self, si: SurfaceInteraction, wi: Vec3, wo: Vec3 | None = None, mode=RADIANCE
+    ) -> RGB:
+        """`f(wi, wo) |n_s . wi|`: what a path connected through the hit in direction `wi`
+        is multiplied by (`wo`: `si.wo`), with the shading-normal correction for
+        importance transport on smooth-shaded meshes (`shading_correction`)."""
+        wo = si.wo if wo is None else wo
+        f = self.bsdf_eval(si, wi, wo, mode) * jnp.abs(dot(si.shading_normal, wi))
+        if mode == IMPORTANCE and self.vertex_normals is not None:
+            f = f * self.shading_correction(si, wi, wo)
+        return f
+
+    @staticmethod
+    def shading_correction(si: SurfaceInteraction, wi: Vec3, wo: Vec3) -> Scalar:
+        """Veach's correction of the adjoint BSDF for shading normals (thesis, §5.3).
+
+        A camera path through a smooth-shaded hit weights `f |n_s . ω_light|`, while the
+        geometry converts solid angle to area with the *geometric* normal; the light path
+        through the same vertex (arriving along `wo`, leaving along `wi`) matches it when
+        its weight `f* |n_s . wi|` is multiplied by
+
+            |wo . n_s| |wi . n_g| / (|wo . n_g| |wi . n_s|)
+
+        (0 where the denominator vanishes). It is 1 for flat shading.
+        """
+        numerator = jnp.abs(dot(wo, si.shading_normal)) * jnp.abs(dot(wi, si.geometric_normal))
+        denominator = jnp.abs(dot(wo, si.geometric_normal)) * jnp.abs(dot(wi, si.shading_normal))
+        return safe_divide(numerator, denominator)
 
     def bsdf_is_delta(self, si: SurfaceInteraction) -> Bool[Array, ""]:
         """Whether the hit's BSDF is a Dirac delta."""
         return self.materials.is_delta(si.material_id)
+
+    # ----- switching rays off ---------------------------------------------------------
+
+    def masked_ray(
+        self, active: Bool[Array, "*batch"], origin: Float[Array, "*batch 3"], direction
+    ) -> tuple[Float[Array, "*batch 3"], Float[Array, "*batch 3"]]:
+        """`(origin, direction)` where `active`, else a ray that cannot hit the scene.
+
+        The one way to switch a ray off: a ray from one unit past the bounding box's
+        largest corner in every coordinate, going away along `(1, 1, 1) / √3`, lies
+        outside the box everywhere, so the traversal (closest or any hit) ends at the
+        root, the cheapest query there is. Estimators mask the result as they would have.
+        """
+        corner = jnp.max(jax.lax.stop_gradient(self.vertices), axis=0) + 1.0
+        away = jnp.full(3, 1.0 / jnp.sqrt(3.0), jnp.float32)
+        on = jnp.asarray(active)[..., None]
+        return jnp.where(on, origin, corner), jnp.where(on, direction, away)
 
     # ----- lights ---------------------------------------------------------------------
 

@@ -392,8 +392,10 @@ def test_regenerated_paths_equal_the_vmapped_per_sample_kernel(cornell, integrat
 
     def values(traced):
         return jax.jit(
-            lambda key: _chunk_values(
-                cornell, integrator, key, pixels, jnp.uint32(0), 4, strata, "box", traced=traced
+            lambda key: (
+                _chunk_values(
+                    cornell, integrator, key, pixels, jnp.uint32(0), 4, strata, "box", traced=traced
+                ).value
             )
         )(_key(20))
 

@@ -196,7 +196,8 @@ def test_obj_vertex_normals_and_two_sided_shading(tmp_path):
 
     @jax.jit
     def shade(scene, si):
-        wi, weight, pdf = scene.bsdf_sample(si, jnp.array([0.5, 0.3, 0.7]))
+        s = scene.bsdf_sample(si, jnp.array([0.5, 0.3, 0.7]))
+        wi, weight, pdf = s.wi, s.weight, s.pdf
         f_below = scene.bsdf_eval(si, jnp.array([0.0, 0.6, -0.8]))
         f_above = scene.bsdf_eval(si, jnp.array([0.0, 0.6, 0.8]))
         return (
@@ -421,12 +422,15 @@ def _dispatched_and_direct(table, ids, wi, wo, u):
     """The table's outputs per sample, and every BSDF's own outputs on all samples."""
 
     def by_table(k, a, b, c):
-        return table.eval(k, a, b), table.pdf(k, a, b), table.sample(k, c, b), table.is_delta(k)
+        s = table.sample(k, c, b)
+        return table.eval(k, a, b), table.pdf(k, a, b), (s.wi, s.weight, s.pdf), table.is_delta(k)
 
     def direct(bsdf):
-        return jax.vmap(lambda a, b, c: (bsdf.eval(a, b), bsdf.pdf(a, b), bsdf.sample(c, b)))(
-            wi, wo, u
-        )
+        def one(a, b, c):
+            s = bsdf.sample(c, b)
+            return bsdf.eval(a, b), bsdf.pdf(a, b), (s.wi, s.weight, s.pdf)
+
+        return jax.vmap(one)(wi, wo, u)
 
     return jax.vmap(by_table)(ids, wi, wo, u), [direct(b) for b in table.bsdfs]
 

@@ -51,7 +51,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mcrender import geometry, rng, warp
-from mcrender._typing import RGB, Array, Float, PRNGKey, Scalar, Vec2, Vec3
+from mcrender._typing import RGB, Array, Bool, Float, PRNGKey, Scalar, Vec2, Vec3
 from mcrender.frame import dot, to_world
 from mcrender.integrators.base import AbstractIntegrator, Sampler
 
@@ -102,18 +102,19 @@ def _local_direction_and_weight(u2: Vec2, estimator) -> tuple[Vec3, Scalar]:
     return jax.lax.switch(estimator, _WARPS, u2)
 
 
-def _shadow_ray(x, n, u2, estimator, max_distance, geometric_normal, offset_scale):
-    """The AO ray of one sample: `(origin, ω, t_max, weight = Y / V)`.
+def _shadow_ray(scene, x, n, u2, estimator, geometric_normal, offset_scale, active=True):
+    """The AO ray of one sample: `(origin, ω, weight = Y / V)`.
 
-    `t_max = 0` (no occlusion test) below the horizon, where the weight is 0.
+    Below the horizon the weight is 0 and the ray is switched off (`Scene.masked_ray`),
+    as it is where `active` is false.
     """
     w_local, weight = _local_direction_and_weight(u2, estimator)
     w = to_world(w_local, n)
     n_geom = n if geometric_normal is None else geometric_normal
     origin = geometry.offset_ray_origin(x, n_geom, w, offset_scale)
     upper = w_local[2] > 0
-    t_max = jnp.where(upper, jnp.asarray(max_distance, jnp.float32), 0.0)
-    return origin, w, t_max, jnp.where(upper, weight, 0.0)
+    origin, w = scene.masked_ray(upper & active, origin, w)
+    return origin, w, jnp.where(upper, weight, 0.0)
 
 
 def ao_sample(
@@ -127,6 +128,7 @@ def ao_sample(
     geometric_normal: Vec3 | None = None,
     offset_scale: Float[Array, ""] | float = 0.0,
     time: Float[Array, ""] | None = None,
+    active: Bool[Array, ""] | bool = True,
 ) -> Scalar:
     r"""One sample `Y = f(ω) / p(ω)` of the ambient occlusion at `x` (one sample; vmap it).
 
@@ -135,8 +137,8 @@ def ao_sample(
     `4 max(n·ω, 0) V` (sphere, `p = 1/(4π)`), `2 (n·ω) V` (hemisphere,
     `p = 1/(2π)`) or `V` (cosine, `p = n·ω/π`). `V_D = 1` unless the shadow ray
     hits the scene at a distance `< max_distance`. Directions with `n·ω ≤ 0`
-    (only the sphere draws them) have value 0 and trace no occlusion test
-    (`t_max = 0`).
+    (only the sphere draws them) have value 0 and trace no occlusion test (the ray is
+    switched off, `Scene.masked_ray`; so is every ray where `active` is false).
 
     **Arguments:**
 
@@ -150,16 +152,17 @@ def ao_sample(
     - `offset_scale`: magnitude bounding the float error of `x`, e.g. the largest
       vertex coordinate of its triangle (`SurfaceInteraction.offset_scale`).
     - `time`: the shadow ray's time (moving geometry), default 0.
+    - `active`: `False` switches the sample off (its value is then meaningless).
 
     **Returns:**
 
     The scalar sample value `Y >= 0`.
     """
     _check_estimator(estimator)
-    origin, w, t_max, weight = _shadow_ray(
-        x, n, u2, estimator, max_distance, geometric_normal, offset_scale
+    origin, w, weight = _shadow_ray(
+        scene, x, n, u2, estimator, geometric_normal, offset_scale, active
     )
-    return jnp.where(scene.occluded(origin, w, t_max, time), 0.0, weight)
+    return jnp.where(scene.occluded(origin, w, max_distance, time), 0.0, weight)
 
 
 def estimate_point(
@@ -240,10 +243,10 @@ def _estimate_points(scene, x, n, key, num_samples: int, index, max_distance):
     xs = jnp.repeat(x, num_samples, axis=0)
     ns = jnp.repeat(n, num_samples, axis=0)
     scale = jnp.max(jnp.abs(scene.vertices))
-    origins, directions, t_max, weight = jax.vmap(
-        lambda x1, n1, u2: _shadow_ray(x1, n1, u2, index, max_distance, None, scale)
+    origins, directions, weight = jax.vmap(
+        lambda x1, n1, u2: _shadow_ray(scene, x1, n1, u2, index, None, scale)
     )(xs, ns, u)
-    blocked = scene.occluded(origins, directions, t_max)
+    blocked = scene.occluded(origins, directions, max_distance)
     return jnp.where(blocked, 0.0, weight).reshape(num_points, num_samples)
 
 
@@ -308,20 +311,19 @@ class AmbientOcclusion(AbstractIntegrator):
         toward_viewer = dot(si.wo, si.geometric_normal) >= 0
         n = jnp.where(toward_viewer, si.shading_normal, -si.shading_normal)
         u = sampler.uniforms("ao", 2 * self.num_samples).reshape(self.num_samples, 2)
-        # On a miss the AO rays are masked out; t_max = 0 makes their traversal trivial.
-        max_distance = jnp.where(si.hit, self.max_distance, 0.0)
 
-        def one(u2):
+        def one(u2):  # on a miss the AO rays are switched off (and masked out below)
             return ao_sample(
                 scene,
                 si.position,
                 n,
                 u2,
                 self.estimator,
-                max_distance,
+                self.max_distance,
                 geometric_normal=si.geometric_normal,
                 offset_scale=si.offset_scale,
                 time=si.time,
+                active=si.hit,
             )
 
         values = jax.vmap(one)(u)

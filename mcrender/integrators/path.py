@@ -69,21 +69,19 @@ bound `depth_bound = B` (default 64): the bounded loop truncates at `B` segments
 bias of the tail above, `≤ ρ_max^B max(L_e) / (1 - ρ_max)` (`0.8^64 ≈ 6e-7`
 relative; the furnace tests check the truncated sum exactly).
 
-**Vectorization.** The kernel traces *one* camera sample (`radiance`); vmapped, the
-segments are traced by a `lax.fori_loop` of fixed length (reverse-mode
-differentiable), every path running every iteration with an `active` mask, ended paths
-(and unused shadow rays) tracing "parked" rays outside the scene's bounding box, which
-the traversal rejects at the root. That is what differentiated renders run. A
-concrete render runs `sample_values` instead: a wavefront of `lanes` paths in a
-`while` loop, where a lane whose path has ended writes its value and starts the next
-camera sample (path regeneration), so no iteration is spent on ended paths (on the
-Cornell box at depth 8 a path ends after 3.9 segments on average; the fixed loop ran 8
-for every path). Both run the same `_step`, and every sample's value is the same
-function of its random numbers. The random numbers are materialized once
-(`mcrender._xla.materialize`, as `Scene` does for hits and light and BSDF samples):
-XLA's CPU backend would otherwise re-hash them in every consumer. Random numbers come from
-`sampler.uniforms(purpose, n, bounce)`, purposes `"light"` (3 uniforms), `"bsdf"`
-(3) and `"roulette"` (1), `bounce = k - 1` at vertex `x_k`.
+**Vectorization.** The kernel traces *one* camera sample as a random walk (`_walk`):
+one step traces a segment and processes the vertex it ends at (`_step`), ended paths
+(and unused shadow rays) tracing rays that are switched off (`Scene.masked_ray`).
+`mcrender.integrators.wavefront` schedules it: a bounded `lax.scan` per sample for
+`radiance` (reverse-mode differentiable; what differentiated renders run), and for a
+concrete render (`sample_values`) a wavefront of `lanes` paths in a `while` loop,
+where a lane whose path has ended writes its value and starts the next camera sample
+(path regeneration), so no iteration is spent on ended paths (on the Cornell box at
+depth 8 a path ends after 3.9 segments on average; the bounded loop runs 8 for every
+path). Both run the same `_step`, so every sample's value is the same function of its
+random numbers. Random numbers come from `sampler.uniforms(purpose, n, bounce)`,
+purposes `"light"` (3 uniforms), `"bsdf"` (3) and `"roulette"` (1), `bounce = k - 1`
+at vertex `x_k`.
 """
 
 import functools
@@ -94,10 +92,11 @@ import jax
 import jax.numpy as jnp
 
 from mcrender._typing import RGB, Array, Bool, Int, Scalar, Vec3
-from mcrender._xla import materialize
 from mcrender.frame import dot, safe_divide, to_local
-from mcrender.integrators.base import AbstractIntegrator, Sampler
+from mcrender.integrators.base import AbstractIntegrator, Estimate, Sampler
 from mcrender.integrators.mis import power_heuristic
+from mcrender.integrators.roulette import MAX_SURVIVAL, max_component, russian_roulette
+from mcrender.integrators.wavefront import Walk, run_bounded, run_wavefront
 
 __all__ = ["ADJOINTS", "RR_MODES", "STRATEGIES", "PathTracer", "differentiable_parameters"]
 
@@ -110,12 +109,6 @@ RR_MODES = (None, "throughput", "albedo")
 ADJOINTS = ("autodiff", "replay")
 """Reverse mode: JAX's own (stores every vertex), or replaying each path (O(1) in depth)."""
 
-_REFILL_DIVISOR = 4
-"""A wavefront iteration starts at most `lanes / _REFILL_DIVISOR` new paths."""
-
-_MAX_SURVIVAL = 0.95
-"""The largest roulette survival probability (Mitsuba's cap): paths always may end."""
-
 
 class _Path(NamedTuple):
     """The state of one path between two vertices (the `fori_loop` carry).
@@ -125,7 +118,8 @@ class _Path(NamedTuple):
     the ray left the camera or a delta vertex (its emitter hit has `w_b = 1`);
     `pdf_bsdf`: the density `p_b` of the ray's direction; `prev_point`: where it left
     from (for `pdf_li`); `eta_scale`: the product of `η_rel²` of the refractions;
-    `depth`: surface vertices found; `escaped`: the path left the scene.
+    `depth`: surface vertices found; `escaped`: the path left the scene; `time`: the
+    camera sample's time.
     """
 
     origin: Vec3
@@ -139,11 +133,7 @@ class _Path(NamedTuple):
     eta_scale: Scalar
     depth: Int[Array, ""]
     escaped: Bool[Array, ""]
-
-
-def _max_component(c: RGB) -> Scalar:
-    """`max(c_r, c_g, c_b)`, written out (no reduction over the xyz axis)."""
-    return jnp.maximum(jnp.maximum(c[0], c[1]), c[2])
+    time: Scalar
 
 
 class PathTracer(AbstractIntegrator):
@@ -255,85 +245,58 @@ class PathTracer(AbstractIntegrator):
         path = self._trace(scene, origin, direction, time, sampler)
         return path.radiance, {"depth": path.depth, "escaped": path.escaped}
 
-    def sample_values(self, scene, camera_sample, num_samples: int):
+    def sample_values(self, scene, camera_sample, num_samples: int) -> Estimate:
         """The values of camera samples `0, …, num_samples - 1`, finished paths regenerated.
 
         The same per-sample estimate as `radiance` (the same `_step`), scheduled as a
-        wavefront of `lanes` paths in flight: every iteration traces one segment of
-        every lane's path, and a lane whose path has ended writes its value and starts
-        the next camera sample (path regeneration). The lanes stay busy, where the
-        vmapped `radiance` runs `num_segments` iterations for every path, ended or not
-        (on the Cornell box, paths end after 3.9 of 8 segments on average). A `while`
-        loop over a data-dependent number of iterations: forward only, which is what
-        `mcrender.render` uses it for (differentiated renders vmap `radiance`).
+        wavefront of `lanes` paths in flight (`run_wavefront`): a lane whose path has
+        ended writes its value and starts the next camera sample. Forward only, which is
+        what `mcrender.render` uses it for (differentiated renders vmap `radiance`).
         """
-        lanes = min(self.lanes, num_samples)
-        refills = max(1, lanes // _REFILL_DIVISOR)
-        park = _parking_ray(scene)
 
-        def fresh(j):
-            """A lane starting sample `j`, or an idle lane (a parked ray) for `j >= n`."""
-            sample = camera_sample(jnp.minimum(j, num_samples - 1))
-            idle = j >= num_samples
-            path = _camera_path(
-                jnp.where(idle, park[0], sample.origin), jnp.where(idle, park[1], sample.direction)
-            )
-            return path._replace(active=~idle), sample.time
+        def start(j):
+            sample = camera_sample(j)
+            return _camera_path(sample.origin, sample.direction, sample.time)
 
-        def vertex(j, segment, path, si):
+        def step(j, i, path):
             # The sampler is rebuilt from `j` (the camera ray's work is dead code): carried
             # per lane, its key would be batched and every stream derived per lane (-11%).
-            sampler = camera_sample(jnp.minimum(j, num_samples - 1)).sampler
-            return self._vertex(scene, sampler, park, segment, path, si)
+            return self._step(scene, camera_sample(j).sampler, i, path), None
 
-        idle, _ = fresh(jnp.int32(num_samples))
+        walk = self._walk(scene, start, step)
+        values, _ = run_wavefront(walk, num_samples, self.lanes)
+        return Estimate(values, None)
 
-        def iteration(carry):
-            j, segment, path, time, next_j, values = carry
-            si = scene.intersect(path.origin, path.direction, time)
-            path = jax.vmap(vertex)(j, segment, path, si)
-            done = ~path.active
-            slot = jnp.where(done & (j < num_samples), j, num_samples)
-            values = values.at[slot].set(path.radiance, mode="drop")
-            # The r-th ended lane starts sample next_j + r, for r < refills; the others
-            # wait idle for the next iteration.
-            rank = jnp.cumsum(done, dtype=jnp.int32) - 1
-            refill = done & (rank < refills)
-            new_j = jnp.minimum(next_j + jnp.arange(refills, dtype=jnp.int32), num_samples)
-            start, start_time = materialize(jax.vmap(fresh)(new_j), scene.faces)
-            take = jnp.minimum(rank, refills - 1)
-            path = jax.tree.map(
-                lambda s, i, p: _select(refill, s[take], _select(done, i[None], p)),
-                start,
-                idle,
-                path,
-            )
-            time = jnp.where(refill, start_time[take], time)
-            j = jnp.where(refill, new_j[take], jnp.where(done, num_samples, j))
-            segment = jnp.where(done, 0, segment + 1)
-            next_j = next_j + jnp.minimum(jnp.sum(done, dtype=jnp.int32), refills)
-            return j, segment, path, time, next_j, values
-
-        j = jnp.arange(lanes, dtype=jnp.int32)
-        path, time = jax.vmap(fresh)(j)
-        values = jnp.zeros((num_samples, 3), jnp.float32)
-        carry = (j, jnp.zeros(lanes, jnp.int32), path, time, jnp.int32(lanes), values)
-        carry = jax.lax.while_loop(lambda c: jnp.any(c[0] < num_samples), iteration, carry)
-        return carry[-1]
+    def _walk(self, scene, start, step) -> Walk:
+        """The path as a `Walk` of `num_segments` steps (`mcrender.integrators.wavefront`)."""
+        origin, direction = scene.masked_ray(False, jnp.zeros(3), jnp.zeros(3))
+        idle = _camera_path(origin, direction, jnp.zeros(()))._replace(active=jnp.array(False))
+        return Walk(
+            start=start,
+            step=step,
+            value=lambda path: path.radiance,
+            active=lambda path: path.active,
+            idle=idle,
+            num_steps=self.num_segments,
+            anchor=scene.faces,
+        )
 
     def _trace(self, scene, origin: Vec3, direction: Vec3, time: Scalar, sampler) -> _Path:
-        """The path's final state after the loop over `num_segments` segments."""
-        park = _parking_ray(scene)
+        """The path's final state after the bounded loop over `num_segments` segments."""
+        start = _camera_path(origin, direction, time)
 
-        def step(i, p):
-            return self._step(scene, sampler, park, time, i, p)
+        def step(j, i, path):
+            return self._step(scene, sampler, i, path), None
 
-        return jax.lax.fori_loop(0, self.num_segments, step, _camera_path(origin, direction))
+        # The value is read from the final state, not from the walk's `value`.
+        walk = self._walk(scene, lambda j: start, step)._replace(value=lambda path: path)
+        path, _ = run_bounded(walk, jnp.int32(0))
+        return path
 
-    def _step(self, scene, sampler, park, time, i, path: _Path) -> _Path:
+    def _step(self, scene, sampler, i, path: _Path) -> _Path:
         """Trace segment `i + 1` and process the vertex it ends at."""
-        si = scene.intersect(path.origin, path.direction, time)
-        return self._vertex(scene, sampler, park, i, path, si)
+        si = scene.intersect(path.origin, path.direction, path.time)
+        return self._vertex(scene, sampler, i, path, si)
 
     def _replay_gradient(self, parameters, rest, origin, direction, time, sampler, L, dL):
         r"""`dL · ∂L̂/∂θ` by replaying the path (path replay backpropagation), O(1) memory.
@@ -351,13 +314,12 @@ class PathTracer(AbstractIntegrator):
         cotangents `dL` on the new radiance `L̂_{≤i}` and `dL ⊙ R_i / β_{i+1}` on the new
         throughput `β_{i+1} = β_i w_i` (both zero where the path has ended).
         """
-        park = _parking_ray(eqx.combine(parameters, rest))
 
         def replay(i, carry):
             path, gradient = carry
 
             def step(theta):
-                new = self._step(eqx.combine(theta, rest), sampler, park, time, i, path)
+                new = self._step(eqx.combine(theta, rest), sampler, i, path)
                 return (new.radiance, new.beta), new
 
             (radiance, beta), pullback, new = jax.vjp(step, parameters, has_aux=True)
@@ -365,13 +327,13 @@ class PathTracer(AbstractIntegrator):
             return new, jax.tree.map(jnp.add, gradient, g)
 
         zero = jax.tree.map(jnp.zeros_like, parameters)
-        start = _camera_path(origin, direction)
+        start = _camera_path(origin, direction, time)
         _, gradient = jax.lax.fori_loop(0, self.num_segments, replay, (start, zero))
         return gradient
 
     # ----- one vertex of the path ----------------------------------------------------
 
-    def _vertex(self, scene, sampler, park, i, path: _Path, si) -> _Path:
+    def _vertex(self, scene, sampler, i, path: _Path, si) -> _Path:
         """At the hit `x_k` of segment `k = i + 1`: emission, NEE, and the next ray."""
         hit = si.hit
         emitted = jnp.where(hit, si.emission, scene.sky_le(path.direction))
@@ -384,31 +346,25 @@ class PathTracer(AbstractIntegrator):
         delta = scene.bsdf_is_delta(si)
         extend = active & (i + 1 < self.num_segments)  # a segment k + 1 is allowed
         if self.strategy != "implicit":
-            nee = self._next_event(scene, sampler, park, i, si, extend & ~delta)
+            nee = self._next_event(scene, sampler, i, si, extend & ~delta)
             radiance = radiance + path.beta * nee
 
-        u_bsdf = materialize(sampler.uniforms("bsdf", 3, i), scene.faces)
-        wi, weight, pdf = scene.bsdf_sample(si, u_bsdf)
-        beta = path.beta * weight
-        extend = extend & (pdf > 0) & (_max_component(beta) > 0)
+        bsdf = scene.bsdf_sample(si, sampler.uniforms("bsdf", 3, i))
+        wi, pdf = bsdf.wi, bsdf.pdf
+        beta = path.beta * bsdf.weight
+        extend = extend & (pdf > 0) & (max_component(beta) > 0)
         eta_scale = path.eta_scale
         if self.rr is not None:
             if self.rr == "throughput":
-                eta_scale = eta_scale * _refraction_eta2(scene, si, wi)
-            # A constant of the estimator: E[1{u < q} β / q] = β for any fixed q, while a
-            # q moving with θ would add the biased term -β ∂q / q to the gradient.
-            q = jax.lax.stop_gradient(self._survival(scene, si, beta * eta_scale))
-            roulette = (i + 1 >= self.rr_depth) & extend
-            survive = sampler.uniforms("roulette", 1, i)[0] < q
-            extend = extend & (survive | ~roulette)
-            beta = jnp.where(roulette, safe_divide(beta, q), beta)
-            # Materialized: every field of the next path state selects on `extend`, and
-            # each would otherwise re-hash the roulette's random number and redo `q`.
-            extend, beta = materialize((extend, beta), scene.faces)
+                eta_scale = eta_scale * bsdf.eta * bsdf.eta
+            q = self._survival(scene, si, beta * eta_scale)
+            u = sampler.uniforms("roulette", 1, i)[0]
+            extend, beta = russian_roulette(extend, beta, q, u, i + 1 >= self.rr_depth, scene.faces)
 
+        origin, direction = scene.masked_ray(extend, si.spawn_ray(wi), wi)
         return path._replace(
-            origin=jnp.where(extend, si.spawn_ray(wi), park[0]),
-            direction=jnp.where(extend, wi, park[1]),
+            origin=origin,
+            direction=direction,
             beta=jnp.where(extend, beta, 0.0),
             radiance=radiance,
             active=extend,
@@ -431,10 +387,9 @@ class PathTracer(AbstractIntegrator):
         w = power_heuristic(1, path.pdf_bsdf, 1, pdf_light)
         return jnp.where(path.after_delta, one, w)
 
-    def _next_event(self, scene, sampler, park, i, si, enabled) -> RGB:
+    def _next_event(self, scene, sampler, i, si, enabled) -> RGB:
         """NEE at `x_k`: `w_l f |cos θ| L_e V / p_l` for one light sample (0 if disabled)."""
-        u_light = materialize(sampler.uniforms("light", 3, i), scene.faces)
-        light = scene.sample_li(u_light, si.position)
+        light = scene.sample_li(sampler.uniforms("light", 3, i), si.position)
         wi = light.direction
         n = scene.shading_frame_normal(si)
         f = scene.bsdf_eval(si, wi)
@@ -445,27 +400,25 @@ class PathTracer(AbstractIntegrator):
         else:
             w_l = jnp.ones((), jnp.float32)
         contribution = f * (cos * w_l * safe_divide(1.0, light.pdf)) * light.radiance
-        useful = enabled & (light.pdf > 0) & (_max_component(contribution) > 0)
+        useful = enabled & (light.pdf > 0) & (max_component(contribution) > 0)
         origin, direction, t_max = scene.shadow_ray(si, light)
-        # Unused shadow rays (terminated paths, delta vertices, failed light samples) are
-        # parked beyond the bounding box, where the traversal rejects them at the root.
-        origin = jnp.where(useful, origin, park[0])
-        direction = jnp.where(useful, direction, park[1])
+        # Unused shadow rays (terminated paths, delta vertices, failed light samples).
+        origin, direction = scene.masked_ray(useful, origin, direction)
         visible = ~scene.occluded(origin, direction, jnp.where(useful, t_max, 1.0), si.time)
         return jnp.where(useful & visible, contribution, 0.0)
 
     def _survival(self, scene, si, rr_beta: RGB) -> Scalar:
         """The roulette survival probability `q` at `x_k` (module docstring)."""
         if self.rr == "throughput":
-            value = _max_component(rr_beta)
+            value = max_component(rr_beta)
         else:
             n = scene.shading_frame_normal(si)
             wo = to_local(si.wo, n)
             albedo = scene.materials.dispatch_sampling(
                 si.material_id, lambda b: b.directional_albedo(wo)
             )
-            value = _max_component(albedo)
-        return jnp.minimum(value, _MAX_SURVIVAL)
+            value = max_component(albedo)
+        return jnp.minimum(value, MAX_SURVIVAL)
 
 
 # ----------------------------------------------------------------------------------
@@ -473,12 +426,7 @@ class PathTracer(AbstractIntegrator):
 # ----------------------------------------------------------------------------------
 
 
-def _select(mask: Bool[Array, " n"], a: Array, b: Array) -> Array:
-    """`a` where `mask`, else `b`, for `(n, ...)` arrays."""
-    return jnp.where(mask.reshape(mask.shape + (1,) * (a.ndim - 1)), a, b)
-
-
-def _camera_path(origin: Vec3, direction: Vec3) -> _Path:
+def _camera_path(origin: Vec3, direction: Vec3, time: Scalar) -> _Path:
     """The state of a path about to trace its camera ray."""
     origin = jnp.asarray(origin, jnp.float32)
     zero = jnp.zeros((), jnp.float32)
@@ -494,6 +442,7 @@ def _camera_path(origin: Vec3, direction: Vec3) -> _Path:
         eta_scale=jnp.ones((), jnp.float32),
         depth=jnp.zeros((), jnp.int32),
         escaped=jnp.array(False),
+        time=jnp.asarray(time, jnp.float32),
     )
 
 
@@ -541,30 +490,3 @@ def _replay_backward(tracer, residuals, cotangents):
 
 
 _replay_radiance.defvjp(_replay_forward, _replay_backward)
-
-
-def _parking_ray(scene) -> tuple[Vec3, Vec3]:
-    """A ray that cannot hit the static scene: from beyond its bounding box, going away.
-
-    Its origin is one unit past the box's largest corner in every coordinate and its
-    direction is `(1, 1, 1) / √3`, so every point of it lies outside the box and the
-    traversal ends at the root. Terminated paths trace it (their results are masked).
-    """
-    corner = jnp.max(jax.lax.stop_gradient(scene.vertices), axis=0) + 1.0
-    direction = jnp.full(3, 1.0 / jnp.sqrt(3.0), jnp.float32)
-    return corner, direction
-
-
-def _refraction_eta2(scene, si, wi: Vec3) -> Scalar:
-    """`η_rel²` if `wi` refracts through the hit's dielectric, else 1.
-
-    `η_rel = η` entering the side the shading normal points away from, `1/η` leaving
-    it (`mcrender.bsdf.Dielectric`'s convention); BSDFs without an `eta` field count 1.
-    """
-    eta = scene.materials.dispatch(
-        si.material_id, lambda b: jnp.asarray(getattr(b, "eta", 1.0), jnp.float32)
-    )
-    cos_o = dot(si.wo, si.shading_normal)
-    transmitted = cos_o * dot(wi, si.shading_normal) < 0
-    eta_rel = jnp.where(cos_o >= 0, eta, safe_divide(1.0, eta))
-    return jnp.where(transmitted, eta_rel * eta_rel, 1.0)
