@@ -69,16 +69,33 @@ def setup(variant: str = VARIANT):
 
 
 def _bsdf_dict(bsdf) -> dict:
-    """The Mitsuba BSDF dict of an mcrender BSDF (Lambert only), wrapped two-sided."""
-    from mcrender.bsdf import Lambert
+    """The Mitsuba BSDF dict of an mcrender BSDF: Lambert and Mirror (two-sided), Dielectric.
 
-    if not isinstance(bsdf, Lambert):
-        raise NotImplementedError(
-            f"benchmarks/_mitsuba.py converts Lambert BSDFs only, got {type(bsdf).__name__}."
-        )
-    rho = [float(x) for x in np.asarray(bsdf.albedo, np.float64).reshape(3)]
-    diffuse = {"type": "diffuse", "reflectance": {"type": "rgb", "value": rho}}
-    return {"type": "twosided", "material": diffuse}
+    `Mirror(R)` is a smooth `conductor` of `specular_reflectance` R with no Fresnel term
+    (`material="none"`: reflectance 1, scaled); `Dielectric(eta)` a smooth `dielectric` with
+    `int_ior = eta`, `ext_ior = 1`, its inside where the normals point away from, as ours.
+    """
+    from mcrender.bsdf import Dielectric, Lambert, Mirror
+
+    def rgb(x):
+        return {"type": "rgb", "value": [float(c) for c in np.asarray(x, np.float64).reshape(3)]}
+
+    if isinstance(bsdf, Lambert):
+        diffuse = {"type": "diffuse", "reflectance": rgb(bsdf.albedo)}
+        return {"type": "twosided", "material": diffuse}
+    if isinstance(bsdf, Mirror):
+        mirror = {
+            "type": "conductor",
+            "material": "none",
+            "specular_reflectance": rgb(bsdf.reflectance),
+        }
+        return {"type": "twosided", "material": mirror}
+    if isinstance(bsdf, Dielectric):
+        return {"type": "dielectric", "int_ior": float(bsdf.eta), "ext_ior": 1.0}
+    raise TypeError(
+        f"benchmarks/_mitsuba.py converts Lambert, Mirror and Dielectric BSDFs, got "
+        f"{type(bsdf).__name__}."
+    )
 
 
 def _mesh(mi, name: str, vertices: np.ndarray, faces: np.ndarray, props):
@@ -119,7 +136,7 @@ def _material_meshes(mi, scene) -> dict:
 def _sensor_dict(mi, camera, spp: int) -> dict:
     """A `perspective` sensor matching an mcrender pinhole `Camera` (vertical fov)."""
     if float(camera.aperture_radius) != 0.0:
-        raise NotImplementedError("benchmarks/_mitsuba.py converts pinhole cameras only.")
+        raise TypeError("benchmarks/_mitsuba.py converts pinhole cameras only.")
     eye = np.asarray(camera.eye, np.float64)
     forward = np.asarray(camera.forward, np.float64)
     up = np.asarray(camera.up, np.float64)
@@ -143,25 +160,29 @@ def _sensor_dict(mi, camera, spp: int) -> dict:
     }
 
 
-def to_mitsuba(scene, *, max_depth: int, rr_depth: int, spp: int = 16, mi=None):
-    """The mcrender `scene` as a Mitsuba scene with a `path` integrator.
+def to_mitsuba(
+    scene, *, max_depth: int, rr_depth: int, spp: int = 16, integrator: str = "path", mi=None
+):
+    """The mcrender `scene` as a Mitsuba scene with a `path` (or `ptracer`) integrator.
 
     **Arguments:**
 
-    - `scene`: an mcrender `Scene` of Lambert materials, area lights and a pinhole camera.
+    - `scene`: an mcrender `Scene` of Lambert, Mirror and Dielectric materials, area
+      lights and a pinhole camera.
     - `max_depth`: Mitsuba's `max_depth` (path segments; 1 = emitters seen directly).
     - `rr_depth`: Mitsuba's `rr_depth` (bounces before Russian roulette starts).
     - `spp`: the sensor's default sample count (`render` passes its own).
+    - `integrator`: `"path"` or `"ptracer"` (Mitsuba's light tracer).
     - `mi`: the Mitsuba module (default: `setup()`).
 
     **Returns:** the loaded `mi.Scene`.
     """
     mi = setup() if mi is None else mi
     if scene.emitters.point is not None or scene.emitters.sky is not None:
-        raise NotImplementedError("benchmarks/_mitsuba.py converts area lights only.")
+        raise TypeError("benchmarks/_mitsuba.py converts area lights only.")
     desc = {
         "type": "scene",
-        "integrator": {"type": "path", "max_depth": max_depth, "rr_depth": rr_depth},
+        "integrator": {"type": integrator, "max_depth": max_depth, "rr_depth": rr_depth},
         "sensor": _sensor_dict(mi, scene.camera, spp),
     }
     desc.update(_material_meshes(mi, scene))

@@ -1,6 +1,6 @@
 """The `mcrender` command line: render a scene, or run the experiments.
 
-    mcrender render [SCENE_FILE | cornell-box] [--integrator path|ao|direct|radiosity]
+    mcrender render [SCENE_FILE | cornell-box] [--integrator path|light|ao|direct|radiosity]
                     [--spp N] [--resolution WxH] [--max-depth D] [--seed S] [--out FILE]
     mcrender experiment NAME | all [--quick] [--out DIR]
 
@@ -14,8 +14,8 @@ import sys
 import time
 import warnings
 
-BUILTIN_SCENES = ("cornell-box", "ao-scene", "large-mesh")
-INTEGRATORS = ("path", "ao", "direct", "radiosity")
+BUILTIN_SCENES = ("cornell-box", "cornell-spheres", "caustic", "ao-scene", "large-mesh")
+INTEGRATORS = ("path", "light", "ao", "direct", "radiosity")
 EXPERIMENTS_DIR = pathlib.Path(__file__).resolve().parent.parent / "experiments"
 
 
@@ -61,7 +61,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument("--spp", type=_positive, default=64, help="samples per pixel (default 64)")
     r.add_argument("--resolution", type=_resolution, default=None, help="WxH (default 256x256)")
-    r.add_argument("--max-depth", type=_positive, default=8, help="path: maximum depth (default 8)")
+    r.add_argument(
+        "--max-depth", type=_positive, default=8, help="path, light: maximum depth (default 8)"
+    )
     r.add_argument(
         "--roulette",
         action="store_true",
@@ -108,6 +110,8 @@ def _load_scene(name: str, resolution):
 
     builtin = {
         "cornell-box": scenes.cornell_box,
+        "cornell-spheres": scenes.cornell_spheres,
+        "caustic": scenes.caustic,
         "ao-scene": scenes.ao_scene,
         "large-mesh": scenes.large_mesh,
     }
@@ -147,6 +151,10 @@ def _integrator(args, scene):
             max_depth=args.max_depth,
             rr="throughput" if args.roulette else None,
         )
+    if args.integrator == "light":
+        from mcrender.integrators.light import LightTracer
+
+        return LightTracer(max_depth=args.max_depth, rr="throughput" if args.roulette else None)
     if args.integrator == "ao":
         from mcrender.integrators.ao import AmbientOcclusion
 

@@ -32,6 +32,9 @@ They approximate the spectra integrated against the sRGB color matching function
 
 ## Others
 
+- `caustic`: a glass sphere on a diffuse floor under a small light.
+- `cornell_spheres`: the box without its blocks, holding a mirror sphere and a glass
+  sphere (caustics: the scene light tracing, BDPT and photon mapping are studied on).
 - `ao_scene`: a ground plane with two boxes and a sphere under a unit sky.
 - `furnace_box`: a closed cube, every face diffuse with albedo `rho` and emitting
   `L_e`, normals inward; the radiance everywhere inside is `L_e / (1 - rho)`.
@@ -39,6 +42,7 @@ They approximate the spectra integrated against the sRGB color matching function
   ground plane under a quad light, for benchmarks.
 """
 
+import dataclasses
 import math
 from collections.abc import Sequence
 
@@ -54,9 +58,12 @@ __all__ = [
     "CORNELL_BOX_DATA_MM",
     "CORNELL_CAMERA_FOV",
     "CORNELL_LIGHT_RADIANCE",
+    "CORNELL_SPHERES",
     "ao_scene",
     "cornell_box",
     "cornell_light_free_pixels",
+    "cornell_spheres",
+    "caustic",
     "furnace_box",
     "large_mesh",
 ]
@@ -150,6 +157,7 @@ def cornell_box(
     tall_block: AbstractBSDF | None = None,
     emitters: Sequence[PointLights | ConstantSky] = (),
     extra_meshes: Sequence[Mesh] = (),
+    blocks: bool = True,
 ) -> Scene:
     """The Cornell box from the published measured data, in metres (module docstring).
 
@@ -168,6 +176,7 @@ def cornell_box(
     - `emitters`: extra point lights or a sky (the box is open towards the camera).
     - `extra_meshes`: more `Mesh`es in the box (metres), e.g. a Phong sphere; their
       materials come after the blocks' (before the light's).
+    - `blocks`: `False` leaves the two blocks out (an empty box: 22 triangles).
 
     **Returns:**
 
@@ -187,7 +196,7 @@ def cornell_box(
     ):
         v, f = _quads_to_mesh(CORNELL_BOX_DATA_MM[part], inward)
         meshes.append(Mesh(v * mm, f, material=material, name=part))
-    for part, material in (("short_block", short_block), ("tall_block", tall_block)):
+    for part, material in (("short_block", short_block), ("tall_block", tall_block))[: 2 * blocks]:
         quads = np.asarray(CORNELL_BOX_DATA_MM[part])
         center = quads.reshape(-1, 3).mean(axis=0)
         v, f = _quads_to_mesh(quads, lambda c, n, center=center: float(np.dot(n, c - center)))
@@ -205,6 +214,65 @@ def cornell_box(
         resolution=resolution,
     )
     return Scene.from_meshes(meshes, emitters=emitters, camera=camera, name="cornell_box()")
+
+
+CORNELL_SPHERES = {"mirror": ((0.39, 0.1, 0.37), 0.1), "glass": ((0.17, 0.1, 0.2), 0.1)}
+"""Center (metres) and radius of the mirror and the glass sphere of `cornell_spheres`."""
+
+
+def cornell_spheres(
+    resolution: tuple[int, int] = (256, 256), *, subdivisions: int = 6, eta: float = 1.5
+) -> Scene:
+    """The Cornell box without its blocks, holding a mirror sphere and a glass sphere.
+
+    The classic scene of caustics (Jensen's photon-mapping box): the mirror sphere
+    (reflectance 1) stands at the back left, the glass sphere (`Dielectric(eta)`) at the
+    front right, both resting on the floor (`CORNELL_SPHERES`), and the glass focuses
+    the light into a caustic on the floor beside it. The spheres are flat-shaded
+    geodesic spheres of `20 subdivisions²` triangles each (720 for the default 6).
+    Materials: those of `cornell_box`, then `"mirror_sphere"` and `"glass_sphere"`, then
+    the light.
+    """
+    from mcrender.bsdf import Dielectric, Mirror
+
+    unit_v, unit_f = geodesic_sphere(subdivisions)
+    spheres = []
+    for name, material in (("mirror", Mirror(1.0)), ("glass", Dielectric(eta))):
+        center, radius = CORNELL_SPHERES[name]
+        spheres.append(
+            Mesh(unit_v * radius + np.asarray(center), unit_f, material, name=f"{name}_sphere")
+        )
+    scene = cornell_box(resolution, extra_meshes=spheres, blocks=False)
+    return dataclasses.replace(scene, source="cornell_spheres()")
+
+
+def caustic(resolution: tuple[int, int] = (256, 192), *, subdivisions: int = 8) -> Scene:
+    """A glass sphere on a diffuse floor under a small light: the caustic study scene.
+
+    A white floor (`Lambert(0.8)`, 4 m x 4 m at `y = 0`) and back wall (`z = 1`), a glass
+    sphere (`Dielectric(1.5)`, radius 0.25 m, resting on the floor at the origin; a flat
+    geodesic sphere of `20 subdivisions²` triangles) and a 0.1 m x 0.1 m light of
+    radiance 200 facing down from `(0.6, 0.9, 0)`: the sphere focuses it into a bright
+    caustic on the floor to its left. Light paths find that caustic easily (light ->
+    glass -> floor, then a connection to the camera); camera paths only when a BSDF
+    sample from the floor happens to pass through the sphere onto the small light.
+    """
+    from mcrender.bsdf import Dielectric
+
+    white = Lambert(0.8)
+    floor = np.array([[-2, 0, -2], [2, 0, -2], [2, 0, 1], [-2, 0, 1]], float)
+    wall = np.array([[-2, 0, 1], [2, 0, 1], [2, 2, 1], [-2, 2, 1]], float)
+    quad = np.array([[0, 2, 1], [0, 3, 2]])
+    unit_v, unit_f = geodesic_sphere(subdivisions)
+    light = np.array([[0.55, 0.9, -0.05], [0.65, 0.9, -0.05], [0.65, 0.9, 0.05], [0.55, 0.9, 0.05]])
+    meshes = [
+        Mesh(floor, quad, white, name="floor"),
+        Mesh(wall, quad, white, name="wall"),
+        Mesh(unit_v * 0.25 + np.array([0.0, 0.25, 0.0]), unit_f, Dielectric(1.5), name="glass"),
+        Mesh(light, np.array([[0, 1, 2], [0, 2, 3]]), Lambert(0.0), emission=200.0, name="light"),
+    ]
+    camera = Camera.look_at((0.0, 0.9, -2.2), (0.0, 0.2, 0.0), fov=35.0, resolution=resolution)
+    return Scene.from_meshes(meshes, camera=camera, name="caustic()")
 
 
 def cornell_light_free_pixels(camera: Camera) -> np.ndarray:

@@ -41,7 +41,13 @@ import pytest
 import mcrender
 from mcrender import bsdf, scenes
 from mcrender.emitters import ConstantSky, PointLights
-from mcrender.integrators import AmbientOcclusion, DirectLighting, PathTracer, radiosity
+from mcrender.integrators import (
+    AmbientOcclusion,
+    DirectLighting,
+    LightTracer,
+    PathTracer,
+    radiosity,
+)
 
 RESOLUTION = (10, 10)
 EPS32 = 2.0**-23
@@ -205,6 +211,31 @@ def test_replay_adjoint_equals_autodiff(path_case):
     _, replay = value_and_grad(theta, key, adjoint="replay")
     for name in theta:
         np.testing.assert_allclose(replay[name], autodiff[name], rtol=1e-4, atol=1e-7, err_msg=name)
+
+
+LIGHT_PARAMS = (
+    "white",
+    "red",
+    "tall_kd",
+    "tall_ks",
+    "tall_exponent",
+    "area_radiance",
+    "point_intensity",
+)
+
+
+def test_light_tracer_gradient_matches_finite_differences():
+    """A splatting render: light paths through a (non-reciprocal) Phong block, adjoint BSDF."""
+    frozen = _scene(bsdf.Phong(0.35, 0.4, 20.0), None).with_frozen_sampling()
+    weights = _weights()
+
+    def loss(theta, key):
+        integrator = LightTracer(max_depth=3)
+        image = mcrender.render(_with(frozen, theta), integrator, spp=4, key=key).image
+        return jnp.mean(weights * image)
+
+    theta = _theta(frozen, LIGHT_PARAMS)
+    _fd_check(jax.jit(jax.value_and_grad(loss)), theta, LIGHT_PARAMS, jax.random.key(5))
 
 
 DIRECT_PARAMS = (

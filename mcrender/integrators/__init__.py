@@ -3,26 +3,36 @@
 - `ao`: ambient occlusion (uniform sphere, uniform hemisphere, cosine);
 - `direct`: direct illumination (light, BSDF, cosine sampling and MIS), `mis` the heuristics;
 - `path`: path tracing (implicit, explicit, MIS; maximum depth and Russian roulette);
+- `light`: light tracing (paths from the lights, splatted through the camera);
+- `wavefront`, `roulette`: what the random walks share (scheduling, Russian roulette);
 - `radiosity`: patches, Monte Carlo form factors, the linear solves.
 """
 
-from mcrender.integrators import ao, direct, mis, path, radiosity
+from mcrender.integrators import ao, direct, light, mis, path, radiosity, roulette, wavefront
 from mcrender.integrators.ao import AmbientOcclusion
-from mcrender.integrators.base import AbstractIntegrator, Sampler
+from mcrender.integrators.base import AbstractIntegrator, CameraSample, Estimate, Sampler, Splats
 from mcrender.integrators.direct import DirectLighting
+from mcrender.integrators.light import LightTracer
 from mcrender.integrators.path import PathTracer
 from mcrender.integrators.radiosity import RadiosityIntegrator
 
 __all__ = [
     "AbstractIntegrator",
     "AmbientOcclusion",
+    "CameraSample",
     "DirectLighting",
+    "Estimate",
+    "LightTracer",
     "PathTracer",
     "RadiosityIntegrator",
     "Sampler",
+    "Splats",
     "ao",
     "direct",
+    "light",
     "mis",
     "path",
     "radiosity",
+    "roulette",
+    "wavefront",
 ]
