@@ -373,7 +373,8 @@ def _leaf_distances(tree: KDTree, st: _Lanes, at_leaf):
     leaf = jnp.where(at_leaf, st.cur - tree.num_leaves, 0)
     rows = materialize(tree.leaf_points[leaf].T, st.sp)  # (3 S, pool)
     index = materialize(tree.leaf_index[leaf].T, st.sp)  # (S, pool)
-    d2 = _distance2(rows[:slots], rows[slots : 2 * slots], rows[2 * slots :], st.qx, st.qy, st.qz)
+    q = (st.qx[None], st.qy[None], st.qz[None])
+    d2 = _distance2(rows[:slots], rows[slots : 2 * slots], rows[2 * slots :], *q)
     return d2, index
 
 
@@ -381,8 +382,8 @@ def _ball_leaf_step(tree: KDTree, st: _Lanes) -> _Lanes:
     """Lanes at a leaf count its points within `r` and append them to their list."""
     at_leaf = st.cur >= tree.num_leaves
     d2, index = _leaf_distances(tree, st, at_leaf)
-    inside = at_leaf & (d2 <= st.r2)
-    rank = st.count + jnp.cumsum(inside.astype(jnp.int32), axis=0) - 1
+    inside = at_leaf[None] & (d2 <= st.r2[None])
+    rank = st.count[None] + jnp.cumsum(inside.astype(jnp.int32), axis=0) - 1
     capacity = st.list_d2.shape[0]
     row = jnp.where(inside & (rank < capacity), rank, capacity)
     lanes = jnp.broadcast_to(jnp.arange(st.cur.shape[0]), row.shape)
@@ -405,12 +406,12 @@ def _knn_leaf_step(tree: KDTree, st: _Lanes) -> _Lanes:
     """Lanes at a leaf whose previous block is used up load the leaf as their block."""
     at_leaf = (st.cur >= tree.num_leaves) & (st.mask == 0)
     d2, index = _leaf_distances(tree, st, at_leaf)
-    mask = _bits(at_leaf & (d2 <= st.list_d2[-1]))
+    mask = _bits(at_leaf[None] & (d2 <= st.list_d2[-1:]))
     d2, index, mask = materialize((d2, index, mask), st.sp)
     return st._replace(
         cur=jnp.where(at_leaf, _POP, st.cur),
-        block_d2=jnp.where(at_leaf, d2, st.block_d2),
-        block_index=jnp.where(at_leaf, index, st.block_index),
+        block_d2=jnp.where(at_leaf[None], d2, st.block_d2),
+        block_index=jnp.where(at_leaf[None], index, st.block_index),
         mask=jnp.where(at_leaf, mask, st.mask),
     )
 
@@ -439,7 +440,7 @@ def _insert_sorted(list_d2, list_index, d2, index):
 def _insert_step(st: _Lanes) -> _Lanes:
     """Each lane inserts the first candidate of its block still below its k-th best."""
     slots = st.block_d2.shape[0]
-    mask = st.mask & _bits(st.block_d2 <= st.list_d2[-1])
+    mask = st.mask & _bits(st.block_d2 <= st.list_d2[-1:])
     lowest = mask & (jnp.uint32(0) - mask)
     j = 31 - jax.lax.clz(lowest).astype(jnp.int32)
     d2 = sum(jnp.where(j == s, st.block_d2[s], 0.0) for s in range(slots))
@@ -510,8 +511,8 @@ def _search(tree: KDTree, queries, r2, k: int, pool: int):
             qy=jnp.where(fresh, y, st.qy),
             qz=jnp.where(fresh, z, st.qz),
             r2=jnp.where(fresh, b, st.r2),
-            list_d2=jnp.where(fresh, b, st.list_d2),
-            list_index=jnp.where(fresh, _NO_INDEX, st.list_index),
+            list_d2=jnp.where(fresh[None], b[None], st.list_d2),
+            list_index=jnp.where(fresh[None], _NO_INDEX, st.list_index),
             count=jnp.where(fresh, 0, st.count),
             cur=jnp.where(fresh, 0, st.cur),
             sp=jnp.where(fresh, 0, st.sp),
@@ -629,7 +630,7 @@ def _radius_search(tree: KDTree, query, r2, max_count: int, pool: int) -> BallNe
         d2 = jnp.zeros((*batch, max_count))
         zero = jnp.zeros(batch, jnp.int32)
         return BallNeighbors(d2.astype(jnp.int32), d2, zero, zero.astype(bool))
-    r2 = jnp.broadcast_to(r2, batch).reshape(-1)
+    r2 = r2.reshape(-1)
     d2, index, count = _ball_fn(max_count, pool)(tree, flat, r2)
     found = index != _NO_INDEX
     return BallNeighbors(
@@ -677,4 +678,11 @@ def radius_search(
         if np.any(bad):
             raise ValueError(f"`radius` must be positive and finite, got {radius}.")
     r2 = jnp.where(radius > 0, radius * radius, -1.0)
+    try:  # one shape per query batch: a scalar radius compiles the same program
+        r2 = jnp.broadcast_to(r2, query.shape[:-1])
+    except ValueError:
+        raise ValueError(
+            f"`radius` of shape {radius.shape} does not broadcast to the queries' batch "
+            f"shape {query.shape[:-1]}."
+        ) from None
     return _radius_search(tree, query, r2, max_count, pool)
