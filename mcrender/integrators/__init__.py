@@ -1,12 +1,13 @@
 """Estimators of light transport, each in a file named after its technique.
 
 - `ao`: ambient occlusion (uniform sphere, uniform hemisphere, cosine);
+- `density`: density estimation for photon mapping (k-NN and fixed-radius, kernels);
 - `direct`: direct illumination (light, BSDF, cosine sampling and MIS), `mis` the heuristics;
 - `path`: path tracing (implicit, explicit, MIS; maximum depth and Russian roulette);
 - `radiosity`: patches, Monte Carlo form factors, the linear solves.
 """
 
-from mcrender.integrators import ao, direct, mis, path, radiosity
+from mcrender.integrators import ao, density, direct, mis, path, radiosity
 from mcrender.integrators.ao import AmbientOcclusion
 from mcrender.integrators.base import AbstractIntegrator, Sampler
 from mcrender.integrators.direct import DirectLighting
@@ -21,6 +22,7 @@ __all__ = [
     "RadiosityIntegrator",
     "Sampler",
     "ao",
+    "density",
     "direct",
     "mis",
     "path",
