@@ -21,23 +21,24 @@ from pass to pass compiles its queries once.
 
 **Queries** (`knn`, `radius_search`) walk the tree near child first with a bounded
 stack: a child is visited when the squared distance from the query to its box is at
-most the current bound (the k-th best squared distance, or `r^2`), and a popped entry
-is dropped when its stored box distance exceeds the bound by then. Queries run on a
-pool of `pool` lanes (structure of arrays), as `traverse.py` does for rays; each
-iteration every lane takes `NODE_STEPS` node steps (descend, or pop), a lane at a leaf
-loads the leaf's squared distances as a candidate block, and `INSERT_STEPS` insertion
-steps move accepted candidates of the block into the lane's k-best list. The block
-stays with its lane until all its accepted candidates are inserted, so a lane that
-accepts many (a new query, whose list is empty) spends iterations inserting while the
-others walk on; finished lanes take new queries every `REFILL_EVERY` iterations.
+most the current bound (the k-th best squared distance so far, or `r^2`), and a popped
+entry is dropped when its stored box distance exceeds the bound by then. Queries run
+on a pool of `pool` lanes (structure of arrays), as `traverse.py` does for rays: each
+iteration every lane takes `NODE_STEPS` node steps (descend, or pop), then the lanes
+at a leaf process its `S` slots (k-NN: insert each into the lane's k-best list;
+fixed radius: count and append the points within `r`), and every `REFILL_EVERY`
+iterations finished lanes take new queries, so a slow query holds only its lane.
 
-**k-best list.** A sorted list of `k` (squared distance, index) pairs per lane, stored
-`(k, pool)`; insertion compares a candidate with every entry and shifts the larger ones
-(one pass, `O(k)` vector operations, no gathers). A max-heap (`O(log k)` per insertion)
-needs a data-dependent gather and scatter per level in every lane, which XLA's CPU
-backend executes element by element; measured slower (`benchmarks/RESULTS.md`).
-Inserting every slot of every visited leaf (instead of only the accepted candidates,
-after the list fills) was 9x slower.
+**k-best list.** A sorted list of `k` pairs `(d^2, index)` per lane, stored `(k, pool)`.
+An insertion counts the entries below the candidate, `p`, and in one pass keeps the
+entries before `p`, writes the candidate at `p` and shifts the rest down by one: `O(k)`
+vector operations over whole arrays, no gathers. Measured and not kept
+(`benchmarks/kdtree.py --variants`, `benchmarks/RESULTS.md`): a max-heap (`O(log k)`
+per insertion, but a data-dependent gather and scatter per level in every lane, which
+XLA's CPU backend runs element by element); the same sorted insertion written with one
+`(pool,)` array per entry (XLA made 100 fusions of it: their launches dominated the
+search); inserting only the candidates still below the bound, from a per-lane block
+of the leaf's accepted slots (fewer insertions, but lanes wait for their blocks).
 
 **Ties.** Results are the `k` smallest pairs `(d^2, index)` in lexicographic order:
 among points at the same squared distance (as computed in float32), the smaller index
@@ -63,14 +64,13 @@ from mcrender._typing import Array, Bool, Float, Int
 from mcrender._xla import materialize
 from mcrender.geometry.traverse import _with_batched_rule
 
-MAX_LEAF_SIZE = 32
-"""Largest `leaf_size` (a leaf's accepted candidates are one 32-bit mask per lane)."""
+MAX_LEAF_SIZE = 64
+"""Largest `leaf_size` accepted (16 is the default: 8-24 measured within noise of it, 32
+slower; `benchmarks/RESULTS.md`)."""
 
-NODE_STEPS = 4
-"""Node steps (descend or pop) per iteration of the search loop (measured: 3-5 best)."""
-
-INSERT_STEPS = 4
-"""Insertions into the k-best list per iteration of the k-NN search loop."""
+NODE_STEPS = 6
+"""Node steps (descend or pop) per iteration of the search loop, before the leaf step
+(4: 10% slower, 8-10 the same; a k = 50 search takes about 4 per leaf it visits)."""
 
 REFILL_EVERY = 2
 """Iterations between two refills of finished lanes with new queries."""
@@ -132,27 +132,30 @@ def _validate(points, valid) -> tuple[np.ndarray, np.ndarray]:
                 f"{valid.dtype} of shape {valid.shape}."
             )
     ids = np.nonzero(valid)[0]
-    stored = points[ids].astype(np.float64)
-    bad = ~np.all(np.isfinite(stored) & (np.abs(stored) <= MAX_COORDINATE), axis=1)
+    stored = points if ids.size == points.shape[0] else points[ids]
+    bad = ~np.all(np.abs(stored) <= MAX_COORDINATE, axis=1)  # also NaN
     if np.any(bad):
         raise ValueError(
             f"`points` must be finite with coordinates of magnitude at most "
             f"{MAX_COORDINATE:g}, but {int(bad.sum())} valid rows are not (the first is row "
             f"{int(ids[bad][0])}); mark padding rows invalid with `valid`."
         )
-    return points[ids].astype(np.float32), ids
+    return np.asarray(stored, np.float32), ids
 
 
-def _median_order(xyz: np.ndarray, depth: int) -> np.ndarray:
-    """The permutation of the points `xyz` `(3, n)` into leaf order, level by level.
+def _median_order(points: np.ndarray, depth: int) -> np.ndarray:
+    """The permutation of `points` `(n, 3)` into leaf order, level by level.
 
     At level `l` node `j` owns ranks `[j n / 2^l, (j + 1) n / 2^l)` (integer division;
     the sizes of a level differ by at most one, and the ranges nest). Each node's points
     are partitioned (`argpartition`) at its children's boundary along the axis of their
-    largest extent.
+    largest extent. Points travel as 16-byte records `x, y, z, id` (one gather per
+    level: 3x faster than three coordinate gathers).
     """
-    n = xyz.shape[1]
-    order = np.arange(n)
+    n = points.shape[0]
+    records = np.empty((n, 4), np.float32)
+    records[:, :3] = points
+    records[:, 3] = np.arange(n, dtype=np.int32).view(np.float32)
     for level in range(depth):
         j = np.arange(1 << level)
         start = (j * n) >> level
@@ -161,23 +164,23 @@ def _median_order(xyz: np.ndarray, depth: int) -> np.ndarray:
         m = int(size.max())
         if m <= 1:
             break
-        extent = np.maximum.reduceat(xyz, start, axis=1) - np.minimum.reduceat(xyz, start, axis=1)
-        axis = np.argmax(extent, axis=0)
-        key = xyz.ravel()[np.repeat(axis, size) * n + np.arange(n)]
+        xyz = records[:, :3]
+        extent = np.maximum.reduceat(xyz, start, axis=0) - np.minimum.reduceat(xyz, start, axis=0)
+        axis = np.argmax(extent, axis=1)
+        key = records.ravel()[4 * np.arange(n) + np.repeat(axis, size)]
         kth = np.unique(split)
         if np.all(size == m):
             part = np.argpartition(key.reshape(-1, m), kth, axis=1)
             perm = (part + start[:, None]).ravel()
-        else:  # sizes m and m - 1: pad the short nodes with +inf keys, dropped after
-            local = np.arange(m)
-            inside = local < size[:, None]
-            pos = np.where(inside, start[:, None] + local, 0)
+        else:  # sizes m and m - 1: pad the short nodes with a +inf key, last after `m - 1`
+            inside = np.arange(m) < size[:, None]
+            pos = np.where(inside, start[:, None] + np.arange(m), 0)
+            kth = np.union1d(kth, m - 1)
             part = np.argpartition(np.where(inside, key[pos], np.inf), kth, axis=1)
-            keep = np.take_along_axis(inside, part, axis=1)
-            perm = np.take_along_axis(pos, part, axis=1)[keep]
-        order = order[perm]
-        xyz = xyz[:, perm]
-    return order
+            perm = np.take_along_axis(pos, part, axis=1)[inside]
+        records = records.view(np.dtype((np.void, 16))).ravel()[perm].view(np.float32)
+        records = records.reshape(n, 4)
+    return records[:, 3].copy().view(np.int32).astype(np.int64)
 
 
 def _node_boxes(lo: np.ndarray, hi: np.ndarray, depth: int) -> np.ndarray:
@@ -226,9 +229,8 @@ def build_kdtree(
     depth = max(0, int(np.ceil(np.log2(-(-capacity // leaf_size)))))
     num_leaves = 1 << depth
     slots = -(-capacity // num_leaves)
-    xyz = np.ascontiguousarray(stored.T)
-    order = _median_order(xyz, depth)
-    xyz = xyz[:, order]
+    order = _median_order(stored, depth)
+    xyz = np.ascontiguousarray(stored[order].T)
     leaf = np.arange(num_leaves)
     start = (leaf * nv) >> depth
     local = np.arange(slots)
@@ -306,9 +308,6 @@ class _Lanes(NamedTuple):
     sp: Array  # stack size
     stack_node: Array  # (pool, depth + 2)
     stack_d2: Array  # squared distance to the stacked node's box
-    block_d2: Array  # (S, pool) k-NN: the last leaf's squared distances
-    block_index: Array  # (S, pool)
-    mask: Array  # (pool,) uint32: the block's candidates still to insert
 
 
 def _distance2(px, py, pz, qx, qy, qz):
@@ -395,60 +394,39 @@ def _ball_leaf_step(tree: KDTree, st: _Lanes) -> _Lanes:
     )
 
 
-def _bits(flags) -> Array:
-    """`sum_j flags[j] 2^j` as one uint32 per lane, for `(S, pool)` booleans."""
-    return sum(
-        jnp.where(flags[j], jnp.uint32(1 << j), jnp.uint32(0)) for j in range(flags.shape[0])
-    )
-
-
 def _knn_leaf_step(tree: KDTree, st: _Lanes) -> _Lanes:
-    """Lanes at a leaf whose previous block is used up load the leaf as their block."""
-    at_leaf = (st.cur >= tree.num_leaves) & (st.mask == 0)
+    """Lanes at a leaf insert each of its slots into their k-best list (one after the
+    other; an unused slot, or a lane elsewhere, inserts nothing)."""
+    at_leaf = st.cur >= tree.num_leaves
     d2, index = _leaf_distances(tree, st, at_leaf)
-    mask = _bits(at_leaf[None] & (d2 <= st.list_d2[-1:]))
-    d2, index, mask = materialize((d2, index, mask), st.sp)
-    return st._replace(
-        cur=jnp.where(at_leaf, _POP, st.cur),
-        block_d2=jnp.where(at_leaf[None], d2, st.block_d2),
-        block_index=jnp.where(at_leaf[None], index, st.block_index),
-        mask=jnp.where(at_leaf, mask, st.mask),
-    )
+    d2 = jnp.where(at_leaf[None], d2, jnp.inf)
+
+    def insert(j, lists):
+        return _insert_sorted(*lists, d2[j], index[j])
+
+    list_d2, list_index = jax.lax.fori_loop(0, tree.leaf_size, insert, (st.list_d2, st.list_index))
+    return st._replace(list_d2=list_d2, list_index=list_index, cur=jnp.where(at_leaf, _POP, st.cur))
 
 
 def _insert_sorted(list_d2, list_index, d2, index):
     """Insert `(d2, index)` into each lane's sorted `(k, pool)` list, dropping the last.
 
-    Entry `m` becomes the candidate where it is the first entry greater than the
-    candidate (lexicographically), the entry `m - 1` after that, and stays otherwise.
-    Rows are separate `(pool,)` arrays and the result one stacked array each (one
-    fusion, vectorized over lanes; XLA compiles a shifted `(k, pool)` array slower).
+    With `p` the number of entries lexicographically below the candidate, entries
+    `m < p` stay, entry `p` becomes the candidate and entries `m > p` take entry
+    `m - 1`; an entry at least as large as every entry (`p = k`) changes nothing.
+    Written on whole `(k, pool)` arrays: XLA compiles each result as one fusion.
     """
-    k = list_d2.shape[0]
-    d = [list_d2[m] for m in range(k)]
-    i = [list_index[m] for m in range(k)]
-    less = [(d2 < d[m]) | ((d2 == d[m]) & (index < i[m])) for m in range(k)]
-    new_d, new_i = [], []
-    for m in range(k):
-        shifted_d = d2 if m == 0 else jnp.where(less[m - 1], d[m - 1], d2)
-        shifted_i = index if m == 0 else jnp.where(less[m - 1], i[m - 1], index)
-        new_d.append(jnp.where(less[m], shifted_d, d[m]))
-        new_i.append(jnp.where(less[m], shifted_i, i[m]))
-    return jnp.stack(new_d), jnp.stack(new_i)
+    below = (list_d2 < d2[None]) | ((list_d2 == d2[None]) & (list_index < index[None]))
+    p = jnp.sum(below.astype(jnp.int32), axis=0)[None]
+    m = jax.lax.broadcasted_iota(jnp.int32, list_d2.shape, 0)
 
+    def shifted(x, fill):
+        return jnp.concatenate([jnp.full_like(x[:1], fill), x[:-1]])
 
-def _insert_step(st: _Lanes) -> _Lanes:
-    """Each lane inserts the first candidate of its block still below its k-th best."""
-    slots = st.block_d2.shape[0]
-    mask = st.mask & _bits(st.block_d2 <= st.list_d2[-1:])
-    lowest = mask & (jnp.uint32(0) - mask)
-    j = 31 - jax.lax.clz(lowest).astype(jnp.int32)
-    d2 = sum(jnp.where(j == s, st.block_d2[s], 0.0) for s in range(slots))
-    index = sum(jnp.where(j == s, st.block_index[s], 0) for s in range(slots))
-    d2 = jnp.where(mask != 0, d2, jnp.inf)
-    d2, index, mask = materialize((d2, index, mask ^ lowest), st.sp)
-    list_d2, list_index = _insert_sorted(st.list_d2, st.list_index, d2, index)
-    return st._replace(list_d2=list_d2, list_index=list_index, mask=mask)
+    def insert(x, value, fill):
+        return jnp.where(m < p, x, jnp.where(m == p, value[None], shifted(x, fill)))
+
+    return insert(list_d2, d2, 0.0), insert(list_index, index, 0)
 
 
 def _search(tree: KDTree, queries, r2, k: int, pool: int):
@@ -460,7 +438,6 @@ def _search(tree: KDTree, queries, r2, k: int, pool: int):
     ball = r2 is not None
     n = queries.shape[0]
     pool = max(1, min(pool, n))
-    slots = tree.leaf_size
     qx, qy, qz = (queries[:, c] for c in range(3))
     start_bound = r2 if ball else jnp.full(n, _FAR)
 
@@ -483,9 +460,6 @@ def _search(tree: KDTree, queries, r2, k: int, pool: int):
         sp=jnp.zeros(pool, jnp.int32),
         stack_node=jnp.zeros((pool, tree.depth + 2), jnp.int32),
         stack_d2=jnp.zeros((pool, tree.depth + 2), jnp.float32),
-        block_d2=jnp.zeros((slots, pool), jnp.float32),
-        block_index=jnp.zeros((slots, pool), jnp.int32),
-        mask=jnp.zeros(pool, jnp.uint32),
     )
     out0 = (
         jnp.zeros((n, k), jnp.float32),
@@ -494,7 +468,7 @@ def _search(tree: KDTree, queries, r2, k: int, pool: int):
     )
 
     def refill(st: _Lanes, next_rid, out):
-        finished = (st.cur == _DONE) & (st.mask == 0) & (st.rid < n)
+        finished = (st.cur == _DONE) & (st.rid < n)
         dst = jnp.where(finished, st.rid, n)
         out = tuple(
             o.at[dst].set(v, mode="drop")
@@ -523,8 +497,7 @@ def _search(tree: KDTree, queries, r2, k: int, pool: int):
         st = jax.lax.fori_loop(0, NODE_STEPS, lambda _, s: _node_step(tree, s, ball), st)
         if ball:
             return _ball_leaf_step(tree, st)
-        st = _knn_leaf_step(tree, st)
-        return jax.lax.fori_loop(0, INSERT_STEPS, lambda _, s: _insert_step(s), st)
+        return _knn_leaf_step(tree, st)
 
     def cond(carry):
         st, next_rid, _ = carry
@@ -597,7 +570,7 @@ def _knn(tree: KDTree, query, k: int, pool: int) -> Neighbors:
     return Neighbors(index=index, distance2=d2, radius=jnp.sqrt(d2[..., -1]))
 
 
-def knn(tree: KDTree, query: Float[Array, "... 3"], k: int, *, pool: int = 1024) -> Neighbors:
+def knn(tree: KDTree, query: Float[Array, "... 3"], k: int, *, pool: int = 512) -> Neighbors:
     """The `k` nearest stored points of each query point (exact, nearest first).
 
     The `k` smallest pairs `(|p - q|^2, index)` in lexicographic order over the stored
@@ -647,7 +620,7 @@ def radius_search(
     radius: Float[Array, "..."] | float,
     max_count: int,
     *,
-    pool: int = 1024,
+    pool: int = 512,
 ) -> BallNeighbors:
     """The stored points within distance `radius` of each query point (`|p - q| <= r`).
 
