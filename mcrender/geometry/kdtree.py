@@ -11,13 +11,14 @@ empty box and the root's, so a search starts at node 0). Leaves store their poin
 structure of arrays, `x` slots then `y` then `z`, so a leaf is one gathered row too.
 
 **Build** (`build_kdtree`): numpy on the host, one vectorized `argpartition` per level
-(`O(n)` per level, `O(n log n)` in all), like `bvh.py`. A build inside a jitted program
-(for a photon map rebuilt every pass) was measured and not kept: XLA's CPU sort of
-1,048,576 keys takes 0.7-0.9 s (`benchmarks/RESULTS.md`), and a median split needs a
-selection per level, so a jitted build would cost several seconds where the host build
-takes about one. The tree's shapes depend only on the capacity and `leaf_size`, never
-on how many entries are valid, so a photon mapper that keeps its photon-array capacity
-from pass to pass compiles its queries once.
+(`O(n)` per level, `O(n log n)` in all), like `bvh.py`: 1.6-2.0 s for 1M points on
+this shared machine, cKDTree 1.2-1.4 s (`benchmarks/RESULTS.md`). A build inside a
+jitted program (for a photon map rebuilt every pass) would need a median selection per
+level, which XLA does not have: its CPU sort of 2^20 keys takes 0.74 s (0.39 s as 1024
+rows), so a build by one sort per level would take about 16 x 0.4 = 6 s; not done. The
+tree's shapes depend only on the capacity and `leaf_size`, never on how many entries
+are valid, so a photon mapper that keeps its photon-array capacity from pass to pass
+compiles its queries once.
 
 **Queries** (`knn`, `radius_search`) walk the tree near child first with a bounded
 stack: a child is visited when the squared distance from the query to its box is at
