@@ -1,6 +1,7 @@
 """Estimators of light transport, each in a file named after its technique.
 
 - `ao`: ambient occlusion (uniform sphere, uniform hemisphere, cosine);
+- `density`: density estimation for photon mapping (k-NN and fixed-radius, kernels);
 - `direct`: direct illumination (light, BSDF, cosine sampling and MIS), `mis` the heuristics;
 - `path`: path tracing (implicit, explicit, MIS; maximum depth and Russian roulette);
 - `light`: light tracing (paths from the lights, splatted through the camera);
@@ -8,7 +9,17 @@
 - `radiosity`: patches, Monte Carlo form factors, the linear solves.
 """
 
-from mcrender.integrators import ao, direct, light, mis, path, radiosity, roulette, wavefront
+from mcrender.integrators import (
+    ao,
+    density,
+    direct,
+    light,
+    mis,
+    path,
+    radiosity,
+    roulette,
+    wavefront,
+)
 from mcrender.integrators.ao import AmbientOcclusion
 from mcrender.integrators.base import AbstractIntegrator, CameraSample, Estimate, Sampler, Splats
 from mcrender.integrators.direct import DirectLighting
@@ -28,6 +39,7 @@ __all__ = [
     "Sampler",
     "Splats",
     "ao",
+    "density",
     "direct",
     "light",
     "mis",
