@@ -27,7 +27,10 @@ from mcrender import warp
 from mcrender._typing import Array, Bool, Scalar, Vec2, Vec3
 from mcrender.frame import dot, safe_normalize
 
-__all__ = ["Camera", "CameraError"]
+__all__ = ["FOV_AXES", "Camera", "CameraError"]
+
+FOV_AXES = ("x", "y", "diagonal", "smaller", "larger")
+"""The image axes a field of view can be given along (`Camera.look_at`'s `fov_axis`)."""
 
 
 class CameraError(ValueError):
@@ -70,6 +73,7 @@ class Camera(eqx.Module):
         up=(0.0, 1.0, 0.0),
         *,
         fov: float = 45.0,
+        fov_axis: str = "y",
         resolution: tuple[int, int] = (256, 256),
         aperture_radius: float = 0.0,
         focus_distance: float | None = None,
@@ -81,7 +85,14 @@ class Camera(eqx.Module):
 
         - `eye`, `target`: world-space points, distinct.
         - `up`: the approximate up direction, not parallel to `target - eye`.
-        - `fov`: the vertical field of view in degrees, in (0, 180).
+        - `fov`: the field of view in degrees along `fov_axis`, in (0, 180).
+        - `fov_axis`: the image axis `fov` spans (Mitsuba's `fov_axis`): `"y"` (default,
+          vertical), `"x"` (horizontal), `"diagonal"`, `"smaller"` or `"larger"` (the
+          shorter or longer side of the image: `"x"` when `width < height` for
+          `"smaller"`). With `a = width / height` the vertical half-extent is
+          `tan(fov_y / 2) = tan(fov / 2) / s`, `s = 1` (y), `a` (x), `sqrt(1 + a^2)`
+          (diagonal). The camera keeps the vertical extent, so `with_resolution`
+          changes the field of view along any other axis.
         - `resolution`: `(width, height)` in pixels; the aspect ratio is `width / height`.
         - `aperture_radius`: lens radius, `>= 0` (0 gives a pinhole).
         - `focus_distance`: distance of the focal plane along the view direction, `> 0`;
@@ -111,6 +122,7 @@ class Camera(eqx.Module):
         if not (0.0 < fov < 180.0):
             raise CameraError(f"The camera `fov` must lie in (0, 180) degrees, got {fov}.")
         width, height = _check_resolution(resolution)
+        tan_half_fov = _vertical_tan_half_fov(fov, fov_axis, width / height)
         if not (aperture_radius >= 0.0 and math.isfinite(aperture_radius)):
             raise CameraError(
                 f"The camera `aperture_radius` must be finite and >= 0, got {aperture_radius}."
@@ -129,7 +141,7 @@ class Camera(eqx.Module):
             forward=f32(forward),
             right=f32(right),
             up=f32(true_up),
-            tan_half_fov=f32(math.tan(math.radians(fov) / 2.0)),
+            tan_half_fov=f32(tan_half_fov),
             aperture_radius=f32(aperture_radius),
             focus_distance=f32(focus),
             t_open=f32(t_open),
@@ -261,6 +273,21 @@ class Camera(eqx.Module):
         _, visible = self.project(self.eye + direction)
         safe_cos = jnp.where(cos > 0, cos, 1.0)
         return jnp.where(visible & (cos > 0), 1.0 / (self.film_area() * safe_cos**4), 0.0)
+
+
+def _vertical_tan_half_fov(fov: float, fov_axis: str, aspect: float) -> float:
+    """`tan(fov_y / 2)` of a field of view `fov` (degrees) along `fov_axis` (`look_at`)."""
+    if fov_axis == "smaller":
+        fov_axis = "x" if aspect < 1.0 else "y"
+    elif fov_axis == "larger":
+        fov_axis = "y" if aspect < 1.0 else "x"
+    extent = {"y": 1.0, "x": aspect, "diagonal": math.sqrt(1.0 + aspect * aspect)}.get(fov_axis)
+    if extent is None:
+        raise CameraError(
+            f"The camera `fov_axis` must be one of {', '.join(map(repr, FOV_AXES))}, "
+            f"got {fov_axis!r}."
+        )
+    return math.tan(math.radians(fov) / 2.0) / extent
 
 
 def _host_vec3(x, name: str) -> np.ndarray:

@@ -59,6 +59,33 @@ def test_edge_rays_span_the_field_of_view():
     assert _angle(d[5], view) == pytest.approx(corner, abs=1e-4)
 
 
+def _spans(cam) -> dict[str, float]:
+    """The angles in degrees between opposite edge rays: horizontal, vertical, diagonal."""
+    w, h = cam.resolution
+    xy = jnp.array([[0.0, h / 2], [w, h / 2], [w / 2, 0.0], [w / 2, h], [0.0, 0.0], [w, h]])
+    _, d, _ = _pinhole_rays(cam, xy)
+    return dict(x=_angle(d[0], d[1]), y=_angle(d[2], d[3]), diagonal=_angle(d[4], d[5]))
+
+
+@pytest.mark.parametrize("resolution", [(64, 48), (30, 50)])
+@pytest.mark.parametrize("fov_axis", ["x", "y", "diagonal", "smaller", "larger"])
+def test_fov_axis_chooses_the_image_axis_the_fov_spans(fov_axis, resolution):
+    cam = Camera.look_at(EYE, TARGET, fov=FOV, fov_axis=fov_axis, resolution=resolution)
+    landscape = resolution[0] > resolution[1]
+    axis = {"smaller": "y" if landscape else "x", "larger": "x" if landscape else "y"}
+    assert _spans(cam)[axis.get(fov_axis, fov_axis)] == pytest.approx(FOV, abs=1e-4)
+
+
+def test_fov_axis_matches_mitsubas_horizontal_fov():
+    """Mitsuba 3.9 reports `x_fov` 57.8224 (fov_axis y) and 36.6674 (diagonal) for fov 45
+    on its default 768 x 576 film (read with `mi.traverse(sensor)['x_fov']`)."""
+    for fov_axis, x_fov in (("y", 57.8224), ("diagonal", 36.6674), ("larger", 45.0)):
+        cam = Camera.look_at(EYE, TARGET, fov=45.0, fov_axis=fov_axis, resolution=(768, 576))
+        assert _spans(cam)["x"] == pytest.approx(x_fov, abs=1e-3)
+    with pytest.raises(CameraError, match="`fov_axis` must be one of 'x', 'y'"):
+        Camera.look_at(EYE, TARGET, fov=45.0, fov_axis="vertical")
+
+
 def test_image_orientation_is_right_handed_and_upright():
     """Raster x grows along forward x up (the camera's right), raster y grows downwards."""
     cam = _camera()
