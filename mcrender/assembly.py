@@ -27,7 +27,7 @@ import numpy as np
 
 from mcrender import geometry
 from mcrender._typing import Vec3
-from mcrender.bsdf import AbstractBSDF
+from mcrender.bsdf import AbstractBSDF, Dielectric
 from mcrender.emitters import AreaLights, ConstantSky, Emitters, PointLights
 from mcrender.materials import MaterialTable
 
@@ -54,6 +54,11 @@ class Mesh:
     - `velocity`: constant velocity `v` (position at time `tau` is `p + tau v`), or `None`.
     - `normals`: `(V, 3)` shading normals, or `None` for flat shading.
     - `name`: used for the material's name and in error messages.
+    - `two_sided`: whether the material scatters on both sides (`True`), only on the
+      front side, the side of `(p1 - p0) x (p2 - p0)` (`False`: black from behind, as
+      Mitsuba's BSDFs are unless wrapped in `twosided`), or `None`: the default,
+      two-sided for opaque BSDFs, one-sided for dielectrics (which cannot be
+      two-sided: their inside is the back side).
     """
 
     vertices: Any
@@ -63,6 +68,7 @@ class Mesh:
     velocity: Any = None
     normals: Any = None
     name: str = "mesh"
+    two_sided: bool | None = None
 
 
 class MovingMesh(eqx.Module):
@@ -203,6 +209,43 @@ def _check_materials(bsdfs, names, emission, source) -> np.ndarray:
     return table
 
 
+def _two_sided_flags(bsdfs, two_sided, names, source) -> tuple[bool, ...]:
+    """Each material's sidedness: `two_sided[k]`, or the default where it is `None`.
+
+    The default is two-sided for opaque BSDFs and one-sided for dielectrics; a
+    two-sided dielectric is refused (its back side is its inside).
+    """
+    if two_sided is None:
+        two_sided = [None] * len(bsdfs)
+    elif isinstance(two_sided, bool):
+        two_sided = [two_sided if not isinstance(b, Dielectric) else None for b in bsdfs]
+    else:
+        two_sided = list(two_sided)
+        if len(two_sided) != len(bsdfs):
+            raise SceneError(
+                f"{source}: `two_sided` must be one flag (or None) per material: got "
+                f"{len(two_sided)} for {len(bsdfs)} materials."
+            )
+    flags = []
+    for k, (bsdf, flag) in enumerate(zip(bsdfs, two_sided, strict=True)):
+        dielectric = isinstance(bsdf, Dielectric)
+        if flag is None:
+            flags.append(not dielectric)
+        elif not isinstance(flag, bool | np.bool_):
+            raise SceneError(
+                f"{source}: material {k} ({names[k]!r}) has `two_sided` {flag!r}; it must be "
+                "True, False or None (the default)."
+            )
+        elif flag and dielectric:
+            raise SceneError(
+                f"{source}: material {k} ({names[k]!r}) is a Dielectric and cannot be "
+                "two-sided: its back side is its inside (pass two_sided=False or None)."
+            )
+        else:
+            flags.append(bool(flag))
+    return tuple(flags)
+
+
 def _collect_emitters(extra, source) -> tuple[PointLights | None, ConstantSky | None]:
     """Split `emitters=` into concatenated point lights and at most one sky, validated."""
     points, skies = [], []
@@ -255,8 +298,13 @@ def assemble(
     camera,
     light_selection: str,
     source: str,
+    two_sided=None,
 ) -> dict:
     """Validate on the host, drop degenerate triangles, order, and build BVHs + lights.
+
+    `two_sided` is `None` (every material's default), one bool for every opaque
+    material, or one `True`/`False`/`None` per material (`Mesh.two_sided` says what
+    they mean).
 
     **Returns:** the fields of a `Scene`, as keyword arguments for its constructor.
     """
@@ -289,6 +337,7 @@ def assemble(
             f"material ({len(bsdfs)} materials are given, ids 0 to {len(bsdfs) - 1})."
         )
     table = _check_materials(bsdfs, names, emission, source)
+    sidedness = _two_sided_flags(bsdfs, two_sided, names, source)
     point, sky = _collect_emitters(extra_emitters, source)
     if normals is not None:
         normals = np.asarray(normals, np.float64)
@@ -379,7 +428,7 @@ def assemble(
         vertex_normals = jnp.asarray(
             np.where(length > 0, normals / np.where(length > 0, length, 1.0), 0.0), jnp.float32
         )
-    materials = MaterialTable(bsdfs, names)
+    materials = MaterialTable(bsdfs, names, two_sided=sidedness)
     return dict(
         vertices=jnp.asarray(v32),
         faces=jnp.asarray(f, jnp.int32),

@@ -17,9 +17,12 @@ which is the emitting side of area lights) and areas, optional per-vertex shadin
 normals interpolated with the barycentrics (flipped into the hemisphere of `n_g`),
 and a material id per triangle (int32). Moving meshes: `mcrender.assembly`.
 
-**Two-sided shading.** Opaque BSDFs are two-sided: the local frame's normal is the
-shading normal flipped to the side of `wo`. Dielectrics keep the true orientation
-(the inside of a closed mesh is where its normals point away from).
+**Two-sided shading.** By default opaque BSDFs are two-sided: the local frame's normal
+is the shading normal flipped to the side of `wo`. Dielectrics keep the true
+orientation (the inside of a closed mesh is where its normals point away from). Every
+constructor takes `two_sided` to make opaque materials one-sided (as Mitsuba's are
+unless wrapped in `twosided`): the frame is then never flipped, and seen from behind
+the BSDF has `wo` below its surface, so it reflects nothing (black).
 """
 
 import dataclasses
@@ -40,6 +43,7 @@ from mcrender.assembly import (
     MovingMesh,
     SceneError,
     _assemble,
+    _collect_emitters,
     _host_faces,
     _host_vertices,
     _rgb_tuple,
@@ -117,6 +121,7 @@ class Scene(eqx.Module):
         camera: Camera | None = None,
         vertex_normals=None,
         material_names: Sequence[str] | None = None,
+        two_sided: bool | Sequence[bool | None] | None = None,
         light_selection: str = "power",
         name: str = "Scene.from_arrays",
     ) -> "Scene":
@@ -132,6 +137,10 @@ class Scene(eqx.Module):
         - `camera`: a `Camera` (optional; rendering needs one).
         - `vertex_normals`: `(V, 3)` shading normals, or `None` for flat shading.
         - `material_names`: names for messages and inspection.
+        - `two_sided`: per material `True` (scatters on both sides), `False` (only on
+          the front, the side of `(p1 - p0) x (p2 - p0)`: black from behind) or `None`
+          (the default: two-sided for opaque BSDFs, one-sided for dielectrics); or one
+          bool for every opaque material. A dielectric cannot be two-sided.
         - `light_selection`: `"power"` or `"uniform"` (see `Emitters.build`).
         - `name`: the source named in error messages.
 
@@ -157,6 +166,7 @@ class Scene(eqx.Module):
                 camera=camera,
                 light_selection=light_selection,
                 source=name,
+                two_sided=two_sided,
             )
         )
 
@@ -172,8 +182,9 @@ class Scene(eqx.Module):
     ) -> "Scene":
         """A scene combining several meshes, each with a material, emission and motion.
 
-        Each mesh becomes one material (its BSDF with its emission); meshes sharing the
-        same BSDF object and emission share a material id.
+        Each mesh becomes one material (its BSDF with its emission and sidedness,
+        `Mesh.two_sided`); meshes sharing the same BSDF object, emission and sidedness
+        share a material id.
 
         **Arguments:**
 
@@ -186,19 +197,20 @@ class Scene(eqx.Module):
         """
         if len(meshes) == 0:
             raise SceneError(f"{name}: the scene is empty (no meshes were given).")
-        parts, bsdfs, names, emission, keys = [], [], [], [], {}
+        parts, bsdfs, names, emission, sides, keys = [], [], [], [], [], {}
         for m in meshes:
             where = f"{name} (mesh {m.name!r})"
             v = _host_vertices(m.vertices, where)
             f = _host_faces(m.faces, where)
             material = m.material if m.material is not None else Lambert(0.5)
             radiance = (0.0, 0.0, 0.0) if m.emission is None else _rgb_tuple(m.emission)
-            key = (id(material), radiance)
+            key = (id(material), radiance, m.two_sided)
             if key not in keys:
                 keys[key] = len(bsdfs)
                 bsdfs.append(material)
                 names.append(m.name)
                 emission.append(radiance)
+                sides.append(m.two_sided)
             velocity = np.zeros(3) if m.velocity is None else np.asarray(m.velocity, np.float64)
             if velocity.shape != (3,) or not np.all(np.isfinite(velocity)):
                 raise SceneError(
@@ -226,6 +238,7 @@ class Scene(eqx.Module):
                 camera=camera,
                 light_selection=light_selection,
                 source=name,
+                two_sided=sides,
             )
         )
 
@@ -279,6 +292,36 @@ class Scene(eqx.Module):
             self.emitters.area.radiance.at[g].set(radiance),
         )
         emitters = dataclasses.replace(self.emitters, area=area).rebuild_selection()
+        return dataclasses.replace(self, emitters=emitters)
+
+    def with_emitters(self, emitters: Sequence[PointLights | ConstantSky]) -> "Scene":
+        """The scene with more lights: point lights added, a sky added (host, not jittable).
+
+        For lighting a loaded scene after its camera is known (`mcrender render`'s
+        `--headlight` and `--sky`). The light-selection distribution is rebuilt with the
+        scene's strategy.
+
+        **Arguments:**
+
+        - `emitters`: `PointLights` (any number) and at most one `ConstantSky`; the
+          scene must not have a sky already if one is given.
+
+        **Returns:** the new `Scene`; `SceneError` for invalid lights or a second sky.
+        """
+        extra = list(emitters)
+        if self.emitters.point is not None:
+            extra.insert(0, self.emitters.point)
+        if self.emitters.sky is not None:
+            extra.insert(0, self.emitters.sky)
+        point, sky = _collect_emitters(extra, self.source)
+        emitters = Emitters.build(
+            point=point,
+            area=self.emitters.area,
+            sky=sky,
+            num_triangles=self.num_triangles,
+            scene_radius=float(self.emitters.scene_radius),
+            strategy=self.emitters.strategy,
+        )
         return dataclasses.replace(self, emitters=emitters)
 
     def with_frozen_sampling(self) -> "Scene":

@@ -404,9 +404,84 @@ def test_a_scene_without_light_cannot_be_rendered():
     assert lit.validate_for_rendering() is lit
 
 
+def test_with_emitters_adds_lights_to_a_built_scene():
+    camera = Camera.look_at((0, 0, 3), (0, 0, 0))
+    scene = Scene.from_arrays(
+        [[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]], 0, [Lambert(0.5)], camera=camera
+    )
+    lit = scene.with_emitters([PointLights([[0, 0, 2.0]], 3.0), ConstantSky(0.5)])
+    assert lit.emitters.num_point == 1 and lit.emitters.sky is not None
+    assert lit.validate_for_rendering() is lit and lit.bvh is scene.bvh
+    more = lit.with_emitters([PointLights([[1, 0, 2.0]], 1.0)])
+    assert more.emitters.num_point == 2
+    with pytest.raises(SceneError, match="at most one ConstantSky"):
+        lit.with_emitters([ConstantSky(1.0)])
+
+
 # ----------------------------------------------------------------------------------
 # Materials
 # ----------------------------------------------------------------------------------
+
+
+_QUAD = ([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], [[0, 1, 2], [0, 2, 3]])
+"""The unit square in z = 0, facing +z, as two triangles (one per material below)."""
+
+
+@jax.jit
+def _shade_from(scene, origins):
+    """BSDF value, sampled weight and frame normal at the hits of rays along -z/+z."""
+    sign = jnp.where(origins[:, 2] > 0, -1.0, 1.0)
+    directions = jnp.stack([jnp.zeros_like(sign), jnp.zeros_like(sign), sign], axis=-1)
+    si = scene.intersect(origins, directions)
+
+    def one(si):
+        wi = jnp.array([0.3, 0.0, 0.954]) * jnp.where(si.wo[2] > 0, 1.0, -1.0)
+        _, weight, pdf = scene.bsdf_sample(si, jnp.array([0.5, 0.3, 0.7]))
+        return scene.bsdf_eval(si, wi), weight, pdf, scene.shading_frame_normal(si)
+
+    return jax.vmap(one)(si)
+
+
+def test_one_sided_materials_are_black_from_behind(tmp_path):
+    """A one-sided Lambert reflects from its front (the winding's side) only: seen from
+    behind, `wo` is below its frame, so `f = 0` and sampling fails (Mitsuba's rule)."""
+    v, f = _QUAD
+    origins = jnp.array([[0.7, 0.2, 1.0], [0.2, 0.7, 1.0], [0.7, 0.2, -1.0], [0.2, 0.7, -1.0]])
+    # Triangle 0 (hit at x > y) is material 0, one-sided; triangle 1 the default.
+    scene = Scene.from_arrays(v, f, [0, 1], [Lambert(0.5), Lambert(0.5)], two_sided=[False, None])
+    assert scene.materials.two_sided == (False, True)
+    f_val, weight, pdf, frame = _shade_from(scene, origins)
+    np.testing.assert_allclose(f_val[:2], 0.5 / np.pi, rtol=1e-6)  # both lit from the front
+    np.testing.assert_allclose(f_val[2], 0.0)  # one-sided, from behind: black
+    np.testing.assert_allclose(weight[2], 0.0)
+    assert float(pdf[2]) == 0.0
+    np.testing.assert_allclose(frame[2], [0, 0, 1])  # the frame is not flipped
+    np.testing.assert_allclose(f_val[3], 0.5 / np.pi, rtol=1e-6)  # two-sided: lit from behind
+    np.testing.assert_allclose(frame[3], [0, 0, -1])
+    # The same through Mesh and load (one bool: every opaque material).
+    meshes = [Mesh(v, f[:1], Lambert(0.5), two_sided=False), Mesh(v, f[1:], Lambert(0.5))]
+    from_meshes = Scene.from_meshes(meshes)
+    assert from_meshes.materials.two_sided == (False, True)
+    obj = _write(tmp_path / "q.obj", "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4\n")
+    assert load(obj, two_sided=False).materials.two_sided == (False,)
+    assert load(obj).materials.two_sided == (True,)
+
+
+def test_two_sided_is_refused_for_dielectrics_and_checked():
+    from mcrender.bsdf import Dielectric
+
+    v, f = _QUAD
+    glass = Scene.from_arrays(v, f, 0, [Dielectric(1.5)], two_sided=False)
+    assert glass.materials.two_sided == (False,)
+    assert Scene.from_arrays(v, f, 0, [Dielectric(1.5)], two_sided=True).materials.two_sided == (
+        False,
+    )  # one bool applies to the opaque materials only
+    with pytest.raises(SceneError, match=r"material 0 .* is a Dielectric and cannot be two-sided"):
+        Scene.from_arrays(v, f, 0, [Dielectric(1.5)], two_sided=[True])
+    with pytest.raises(SceneError, match=r"one flag \(or None\) per material: got 2 for 1"):
+        Scene.from_arrays(v, f, 0, [Lambert(0.5)], two_sided=[True, False])
+    with pytest.raises(SceneError, match=r"has `two_sided` 'yes'"):
+        Scene.from_arrays(v, f, 0, [Lambert(0.5)], two_sided=["yes"])
 
 
 def _upper_directions(key, n):

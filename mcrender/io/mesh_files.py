@@ -36,6 +36,7 @@ def read_mesh_file(
     default_material: AbstractBSDF | None = None,
     shading_normals: str = "file",
     light_selection: str = "power",
+    two_sided: bool | None = None,
 ) -> dict:
     """Load a triangle scene from an OBJ (+MTL), PLY, STL or GLB file through trimesh.
 
@@ -56,6 +57,10 @@ def read_mesh_file(
     - `shading_normals`: `"file"` (the file's vertex normals where it has them, else
       flat), `"flat"` or `"smooth"` (area-weighted vertex normals).
     - `light_selection`: `"power"` or `"uniform"`.
+    - `two_sided`: `None` (the default: every file material is a two-sided `Lambert`),
+      or `False` to make the materials one-sided (black seen from behind the winding's
+      front), `True` likewise two-sided (a dielectric `default_material` keeps its
+      orientation).
 
     **Returns:**
 
@@ -79,7 +84,8 @@ def read_mesh_file(
     if suffix not in SUPPORTED_FORMATS:
         raise SceneError(
             f"The {source} has the unsupported format {suffix or '(no extension)'!r}; "
-            f"supported formats are {', '.join(SUPPORTED_FORMATS)}."
+            f"supported formats are {', '.join(SUPPORTED_FORMATS)} (and Mitsuba scenes, "
+            ".xml, through mcrender.scene.load)."
         )
     if not os.access(path, os.R_OK):
         raise SceneError(f"Could not read the {source}: permission denied.")
@@ -127,6 +133,7 @@ def read_mesh_file(
         camera=camera,
         light_selection=light_selection,
         source=source,
+        two_sided=two_sided,
     )
 
 
