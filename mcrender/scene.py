@@ -54,12 +54,20 @@ from mcrender.camera import Camera
 from mcrender.emitters import ConstantSky, Emitters, LightSample, PointLights
 from mcrender.frame import dot, safe_normalize, to_local, to_world
 from mcrender.interaction import SurfaceInteraction
-from mcrender.io import SUPPORTED_FORMATS, read_mesh_file
+from mcrender.io import (
+    MITSUBA_FORMATS,
+    SUPPORTED_FORMATS,
+    RenderSettings,
+    read_mesh_file,
+    read_mitsuba_xml,
+)
 from mcrender.materials import MaterialTable
 
 __all__ = [
+    "MITSUBA_FORMATS",
     "SUPPORTED_FORMATS",
     "MaterialTable",
+    "RenderSettings",
     "Mesh",
     "Scene",
     "SceneError",
@@ -572,12 +580,98 @@ class Scene(eqx.Module):
         return self.emitters.sky_le(direction)
 
 
-def load(path: str | os.PathLike, **options) -> Scene:
-    """Load a scene file: a triangle mesh (OBJ with MTL, PLY, STL, GLB) through trimesh.
+_MESH_ONLY = ("default_material", "shading_normals")
+_XML_ONLY = (
+    "parameters",
+    "resolution",
+    "sphere_subdivisions",
+    "disk_segments",
+    "approximate_conductors",
+)
 
-    The options and what is read from each format: `mcrender.io.read_mesh_file`.
 
-    **Returns:** a validated `Scene`; `SceneError` for a missing, unreadable or
-    malformed file, an unsupported format or invalid contents.
+def load(
+    path: str | os.PathLike,
+    *,
+    camera: Camera | None = None,
+    emitters: Sequence[PointLights | ConstantSky] = (),
+    two_sided: bool | None = None,
+    light_selection: str = "power",
+    default_material: AbstractBSDF | None = None,
+    shading_normals: str | None = None,
+    parameters: dict | None = None,
+    resolution: tuple[int, int] | None = None,
+    sphere_subdivisions: int | None = None,
+    disk_segments: int | None = None,
+    approximate_conductors: bool | None = None,
+    with_settings: bool = False,
+) -> "Scene | tuple[Scene, RenderSettings]":
+    """Load a scene file, by its suffix: a Mitsuba scene (`.xml`) or a triangle mesh.
+
+    Mesh files (OBJ with MTL, PLY, STL, GLB) are read through trimesh
+    (`mcrender.io.read_mesh_file`: what is read from each format); Mitsuba 3 scene
+    files through `mcrender.io.read_mitsuba_xml` (the supported subset, and what each
+    element becomes, is in `mcrender.io.mitsuba_xml`).
+
+    **Arguments** (all formats):
+
+    - `path`: the file.
+    - `camera`: a `Camera` (mesh files carry none; for a Mitsuba file it replaces the
+      file's sensor).
+    - `emitters`: extra `PointLights` / `ConstantSky`.
+    - `two_sided`: `None` (each format's default: mesh files two-sided opaque
+      materials; Mitsuba files one-sided unless the BSDF is wrapped in `twosided`),
+      `True` or `False` for every opaque material (dielectrics keep their orientation).
+    - `light_selection`: `"power"` or `"uniform"`.
+    - `with_settings`: also return the file's `RenderSettings` (spp, depth, resolution,
+      pixel filter; all `None` for mesh files).
+
+    **Mesh files only:** `default_material` (the BSDF of geometry without a material,
+    default `Lambert(0.5)`), `shading_normals` (`"file"`, the default, `"flat"` or
+    `"smooth"`).
+
+    **Mitsuba files only:** `parameters` (values for `$name`, Mitsuba's `-D`),
+    `resolution` (replaces the film's `(width, height)`), `sphere_subdivisions`
+    (default 4), `disk_segments` (default 128), `approximate_conductors` (default
+    False). Passing an option of the other format is a `ValueError`.
+
+    **Returns:** a validated `Scene`, or `(scene, settings)` with `with_settings=True`;
+    `SceneError` for a missing, unreadable or malformed file, an unsupported format or
+    element, or invalid contents.
     """
-    return Scene(**read_mesh_file(path, **options))
+    common = dict(
+        camera=camera,
+        emitters=emitters,
+        two_sided=two_sided,
+        light_selection=light_selection,
+    )
+    options = dict(
+        default_material=default_material,
+        shading_normals=shading_normals,
+        parameters=parameters,
+        resolution=resolution,
+        sphere_subdivisions=sphere_subdivisions,
+        disk_segments=disk_segments,
+        approximate_conductors=approximate_conductors,
+    )
+    given = {name: value for name, value in options.items() if value is not None}
+    suffix = os.path.splitext(os.fspath(path))[1].lower()
+    if suffix in MITSUBA_FORMATS:
+        _check_options(given, _MESH_ONLY, "Mitsuba scene files", path)
+        fields, settings = read_mitsuba_xml(path, **common, **given)
+    else:
+        _check_options(given, _XML_ONLY, "mesh files", path)
+        fields, settings = read_mesh_file(path, **common, **given), RenderSettings()
+    scene = Scene(**fields)
+    return (scene, settings) if with_settings else scene
+
+
+def _check_options(given: dict, forbidden: Sequence[str], kind: str, path) -> None:
+    """A `ValueError` for an option of the other format."""
+    wrong = [name for name in forbidden if name in given]
+    if wrong:
+        other = "mesh files (OBJ, PLY, STL, GLB)" if wrong[0] in _MESH_ONLY else "Mitsuba files"
+        raise ValueError(
+            f"load({os.fspath(path)!r}): `{wrong[0]}` does not apply to {kind}; it is an "
+            f"option for {other}."
+        )

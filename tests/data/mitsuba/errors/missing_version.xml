@@ -1,0 +1,4 @@
+<!-- error (line 2): the <scene> element has no `version` attribute -->
+<scene>
+    <shape type="rectangle"/>
+</scene>
