@@ -4,7 +4,8 @@ The public API, re-exported explicitly. Modules by layer:
 
 - leaves: `rng` (the one key design), `warp` (warps and pdfs), `frame`, `bsdf`;
 - tools: `mc` (estimators and their error), `stats` (chi-square and mean tests);
-- scene queries: `geometry` (BVH), `scene`, `emitters`, `camera`, `scenes`;
+- scene queries: `geometry` (BVH), `scene`, `emitters`, `camera`, `scenes`; `io` (scene
+  files: meshes, Mitsuba 3 XML);
 - estimators: `integrators`, and `render` to average them into images; `image` output;
 - fitting: `inverse` (losses, optimistix fits of materials to images and to BRDF data).
 """
@@ -18,6 +19,7 @@ from mcrender import (
     image,
     integrators,
     inverse,
+    io,
     mc,
     rng,
     scenes,
@@ -26,7 +28,8 @@ from mcrender import (
 )
 from mcrender import scene as scene
 from mcrender.camera import Camera
-from mcrender.render import RenderResult, render, render_progressive
+from mcrender.io import RenderSettings
+from mcrender.render import RenderResult, render, render_progressive, use_cpu_cores
 from mcrender.scene import Mesh, Scene, SceneError, load
 
 __version__ = "0.1.0"
@@ -35,6 +38,7 @@ __all__ = [
     "Camera",
     "Mesh",
     "RenderResult",
+    "RenderSettings",
     "Scene",
     "SceneError",
     "bsdf",
@@ -45,6 +49,7 @@ __all__ = [
     "image",
     "integrators",
     "inverse",
+    "io",
     "load",
     "mc",
     "render",
@@ -53,5 +58,6 @@ __all__ = [
     "scene",
     "scenes",
     "stats",
+    "use_cpu_cores",
     "warp",
 ]
