@@ -311,12 +311,23 @@ def test_point_constant_and_area_emitters():
     np.testing.assert_allclose(scene.emission[scene.materials.names.index("panel")], 5.0)
 
 
+def _warned(path, **options) -> tuple[object, list[str]]:
+    """`load(path, **options)` and the messages of the warnings it gave."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        out = load(path, **options)
+    return out, [str(w.message) for w in caught]
+
+
 def _sensor(**parameters):
-    return load(ELEMENTS / "sensors.xml", parameters=parameters, with_settings=True)
+    """sensors.xml with `parameters`; it sets near_clip 0.1 and far_clip 100, warned about."""
+    out, messages = _warned(ELEMENTS / "sensors.xml", parameters=parameters, with_settings=True)
+    assert any("near_clip 0.1 and far_clip 100.0 are ignored" in m for m in messages)
+    return out, messages
 
 
 def test_perspective_sensor_fov_axis_film_sampler_and_shutter():
-    scene, settings = _sensor()
+    (scene, settings), _ = _sensor()
     cam = scene.camera
     assert cam.resolution == (40, 30)
     # fov 50 along x on a 4:3 film: tan(fov_y / 2) = tan(25 deg) * 3 / 4.
@@ -328,9 +339,9 @@ def test_perspective_sensor_fov_axis_film_sampler_and_shutter():
     assert settings.integrator is None
     with pytest.raises(ValueError, match="names no path integrator"):
         settings.path_tracer()
-    y_axis, _ = _sensor(fov_axis="y")
+    (y_axis, _), _ = _sensor(fov_axis="y")
     assert float(y_axis.camera.tan_half_fov) == pytest.approx(math.tan(math.radians(25)), 1e-6)
-    wide, _ = load(ELEMENTS / "sensors.xml", resolution=(80, 30), with_settings=True)
+    (wide, _), _ = _warned(ELEMENTS / "sensors.xml", resolution=(80, 30), with_settings=True)
     assert wide.camera.resolution == (80, 30)  # fov still along x: tan_y = tan(25) 30 / 80
     assert float(wide.camera.tan_half_fov) == pytest.approx(
         math.tan(math.radians(25)) * 30 / 80, rel=1e-6
@@ -340,8 +351,8 @@ def test_perspective_sensor_fov_axis_film_sampler_and_shutter():
 def test_a_mirrored_sensor_flips_the_image_as_mitsuba_does():
     """With `<scale x="-1"/>` in its to_world, Mitsuba 3.9 shows a point at +x on the left
     (checked with `mi.render`): film +x is `-to_world x`, mirrored or not."""
-    plain, _ = _sensor()
-    mirrored, _ = _sensor(scale_x=-1)
+    (plain, _), _ = _sensor()
+    (mirrored, _), _ = _sensor(scale_x=-1)
     point = jnp.array([1.2, 1.8, 0.0])
     x_plain = float(plain.camera.project(point)[0][0])
     x_mirrored = float(mirrored.camera.project(point)[0][0])
@@ -350,15 +361,14 @@ def test_a_mirrored_sensor_flips_the_image_as_mitsuba_does():
 
 
 def test_filters_other_than_box_are_warned_about():
-    with pytest.warns(UserWarning, match="sample_border=false Mitsuba cuts the tent filter"):
-        _, settings = _sensor(filter="tent")
+    (_, settings), messages = _sensor(filter="tent")
+    assert any("sample_border=false Mitsuba cuts the tent filter" in m for m in messages)
     assert settings.pixel_filter == "tent"
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        _, settings = _sensor(filter="gaussian")
-    messages = [str(w.message) for w in caught]
+    (_, settings), messages = _sensor(filter="gaussian")
     assert any("windowed at 2 px" in m and "truncated at 1.5 px" in m for m in messages)
     assert settings.pixel_filter == "gaussian"
+    (_, settings), messages = _sensor()
+    assert len(messages) == 1  # the box filter is not warned about, only the clip planes
 
 
 def test_mitsubas_defaults_without_fov_film_sampler_or_integrator():
@@ -458,5 +468,5 @@ def test_a_second_sensor_is_ignored_with_a_warning(tmp_path):
     sensor = text[text.index("    <sensor") : text.index("</sensor>") + len("</sensor>")]
     two = tmp_path / "two.xml"
     two.write_text(text.replace("</sensor>", "</sensor>\n" + sensor, 1))
-    with pytest.warns(UserWarning, match="has 2 sensors; mcrender uses the first"):
-        load(two)
+    _, messages = _warned(two)
+    assert any("has 2 sensors; mcrender uses the first" in m for m in messages)

@@ -64,8 +64,9 @@ mirrored, times a uniform scale; film `+x` is `-to_world x`, image up is `to_wor
 the view direction `to_world z`, as in Mitsuba), `fov` + `fov_axis` (default `x`) or
 `focal_length` (35 mm equivalent, default `50mm`: a diagonal field of view
 `2 atan(43.27 / (2 f))`), `shutter_open`/`shutter_close`. `near_clip`/`far_clip` are
-ignored: nothing in these scenes lies closer than Mitsuba's default 1 cm by design, and
-mcrender has no clipping planes. A non-zero `principal_point_offset_*` is refused.
+ignored (mcrender has no clipping planes, so geometry that Mitsuba would clip away is
+rendered); values other than Mitsuba's defaults (0.01, 10^4) are warned about. A
+non-zero `principal_point_offset_*` is refused.
 
 **Film** `hdrfilm`: `width`, `height` (default 768 x 576), `rfilter`: `box`, `tent`
 (radius 1: mcrender's `"tent"`), `gaussian` (`stddev` 0.5, Mitsuba's default) ->
@@ -646,7 +647,14 @@ def _camera(sensor: Element, document: Document, resolution: tuple[int, int]) ->
         if radius is None or focus is None:
             raise sensor.error("a thinlens sensor needs aperture_radius and focus_distance.")
         lens = dict(aperture_radius=radius, focus_distance=focus)
-    plugin.ignore("near_clip", "far_clip")
+    near, far = plugin.float("near_clip", 0.01), plugin.float("far_clip", 1e4)
+    if (near, far) != (0.01, 1e4):
+        warnings.warn(
+            f"{sensor.where()}: near_clip {near} and far_clip {far} are ignored (mcrender has "
+            "no clipping planes): geometry nearer or farther than them, which Mitsuba hides, "
+            "is rendered.",
+            stacklevel=2,
+        )
     plugin.finish(allowed_objects=("film", "sampler"))
     eye = m[:3, 3]
     forward = linear @ np.array([0.0, 0.0, 1.0])
