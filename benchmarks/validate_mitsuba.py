@@ -1,7 +1,7 @@
 r"""Validate mcrender's path tracer against Mitsuba 3 on the Cornell box, region by region.
 
     python benchmarks/validate_mitsuba.py [--quick] [--out results/] [--seed 0]
-        [--size 64] [--spp 256] [--mitsuba-spp 4096] [--mitsuba-seeds 32]
+        [--size 64] [--spp 256] [--mitsuba-spp 4096] [--mitsuba-seeds 32] [--xml]
 
 Needs Mitsuba 3 (a benchmark dependency, not a package one):
 
@@ -17,6 +17,17 @@ with their unidirectional path tracers, and the images are compared in **linear*
 2. max depth 8, **no roulette** (mcrender `rr_depth=None`; Mitsuba `rr_depth > max_depth`);
 3. max depth 8 **with Russian roulette** in both (each its own rule; both unbiased, so
    the expectations agree although the variances differ).
+
+With `--xml`, the comparisons are instead of two Mitsuba scene files written by hand,
+`tests/data/mitsuba/cornell_box.xml` and `glass_mirror_box.xml` (a glass and a mirror
+sphere in the same box), which **Mitsuba loads itself** (`mi.load_file`) and mcrender
+reads with `mcrender.scene.load(..., with_settings=True)`: each renders with the file's
+path tracer (`max_depth` 8, `rr_depth` 5: roulette in both) and box filter at
+`--size`, `$res` set to it. Named regions are then the materials of the primary hits
+(white, red, green, light, glass_sphere, mirror_sphere). Mitsuba intersects its
+spheres analytically; mcrender reads them as icospheres of 5,120 triangles of the
+sphere's area (`mcrender.io.tessellation`), so the comparison also tests that
+approximation. Output: `validate_mitsuba_xml.{csv,png}`.
 
 For every *region* (an 8 x 8 grid of pixel blocks, and named regions: each wall, the
 ceiling, the floor, each block and the light, from the primary hit at each pixel center)
@@ -56,7 +67,13 @@ import _mitsuba  # noqa: E402
 
 from mcrender.image import linear_to_srgb  # noqa: E402
 from mcrender.render import render  # noqa: E402
+from mcrender.scene import load  # noqa: E402
 from mcrender.scenes import CORNELL_BOX_DATA_MM, cornell_box  # noqa: E402
+
+XML_SCENES = ("cornell_box.xml", "glass_mirror_box.xml")
+"""The hand-written Mitsuba files of `--xml`, in tests/data/mitsuba/."""
+
+XML_DIR = pathlib.Path(__file__).resolve().parent.parent / "tests" / "data" / "mitsuba"
 
 Z_THRESHOLD = 4.0
 """Pass when every region's |z| is below this (two-sided false alarm 6.3e-5 per z-score)."""
@@ -107,13 +124,7 @@ def region_masks(scene) -> dict[str, np.ndarray]:
     over its whole footprint, so a pixel on an edge is the same mixture in both).
     """
     width, height = scene.camera.resolution
-    masks = {}
-    bh, bw = height // GRID, width // GRID
-    for gy in range(GRID):
-        for gx in range(GRID):
-            m = np.zeros((height, width), bool)
-            m[gy * bh : (gy + 1) * bh, gx * bw : (gx + 1) * bw] = True
-            masks[f"grid_{gy}_{gx}"] = m
+    masks = grid_masks(width, height)
     counts = [2 * len(CORNELL_BOX_DATA_MM[p]) for p in CORNELL_PARTS]
     if sum(counts) != scene.num_triangles:
         raise ValueError("cornell_box's triangle layout changed; update CORNELL_PARTS.")
@@ -127,6 +138,76 @@ def region_masks(scene) -> dict[str, np.ndarray]:
         if m.any():
             masks[name] = m
     return masks
+
+
+def grid_masks(width: int, height: int) -> dict[str, np.ndarray]:
+    """`{grid_gy_gx: (H, W) bool}`: the GRID x GRID blocks of pixels."""
+    masks = {}
+    bh, bw = height // GRID, width // GRID
+    for gy in range(GRID):
+        for gx in range(GRID):
+            m = np.zeros((height, width), bool)
+            m[gy * bh : (gy + 1) * bh, gx * bw : (gx + 1) * bw] = True
+            masks[f"grid_{gy}_{gx}"] = m
+    return masks
+
+
+def material_masks(scene) -> dict[str, np.ndarray]:
+    """The grid blocks and, per material, the pixels whose center's camera ray hits it."""
+    width, height = scene.camera.resolution
+    masks = grid_masks(width, height)
+    jj, ii = np.meshgrid(np.arange(height), np.arange(width), indexing="ij")
+    xy = jnp.asarray(np.stack([ii.ravel() + 0.5, jj.ravel() + 0.5], axis=-1), jnp.float32)
+    origins, directions, _ = jax.vmap(scene.camera.generate_ray)(xy)
+    material = np.asarray(scene.intersect(origins, directions).material_id).reshape(height, width)
+    for k, name in enumerate(scene.materials.names):
+        if np.any(material == k):
+            masks[name] = material == k
+    return masks
+
+
+def render_mitsuba_file(mi, path, size: int, spp: int, seeds: int, first_seed: int):
+    """Mitsuba renders the XML file itself (`$res` = `size`): `(mean, variance of mean, s)`."""
+    mi_scene = mi.load_file(str(path), res=size)
+    per = max(1, spp // seeds)
+    start = time.perf_counter()
+    images = np.stack(
+        [_mitsuba.render(mi_scene, spp=per, seed=first_seed + s, mi=mi)[0] for s in range(seeds)]
+    )
+    seconds = time.perf_counter() - start
+    return images.mean(axis=0), _sample_variance(images) / seeds, seconds
+
+
+def xml_comparisons(args, mi) -> tuple[list, list, list]:
+    """`--xml`: each file of `XML_SCENES` rendered by Mitsuba (`mi.load_file`) and mcrender."""
+    rows, panels, labels = [], [], []
+    for index, name in enumerate(XML_SCENES):
+        path = XML_DIR / name
+        scene, settings = load(path, parameters={"res": args.size}, with_settings=True)
+        integrator = settings.path_tracer()
+        result = render(
+            scene,
+            integrator,
+            spp=args.spp,
+            key=jax.random.key(args.seed + index),
+            pixel_filter=settings.pixel_filter,
+        )
+        mc_img = result.image.astype(np.float64)
+        mc_var = result.variance.astype(np.float64) / args.spp
+        mi_img, mi_var, mi_seconds = render_mitsuba_file(
+            mi, path, args.size, args.mitsuba_spp, args.mitsuba_seeds, 1000 * (args.seed + index)
+        )
+        label = f"{name} (depth {settings.max_depth}, rr_depth {settings.rr_depth})"
+        print(
+            f"{label}: {scene.num_triangles} triangles in mcrender; mcrender {args.spp} spp "
+            f"{result.seconds:.1f} s (+{result.compile_seconds:.1f} s compile); Mitsuba "
+            f"{args.mitsuba_seeds} x {max(1, args.mitsuba_spp // args.mitsuba_seeds)} spp "
+            f"{mi_seconds:.1f} s"
+        )
+        rows += compare(label, material_masks(scene), (mc_img, mc_var), (mi_img, mi_var))
+        panels.append((label, mc_img, mi_img, pixel_z(mc_img, mc_var, mi_img, mi_var)))
+        labels.append(label)
+    return rows, panels, labels
 
 
 def region_stats(mean, var_of_mean, mask) -> tuple[np.ndarray, np.ndarray]:
@@ -274,6 +355,11 @@ def parse_args(argv):
     parser.add_argument("--mitsuba-spp", type=int, default=4096, help="Mitsuba spp in all")
     parser.add_argument("--mitsuba-seeds", type=int, default=32, help="independent renders")
     parser.add_argument("--sweep-spp", type=int, default=128, help="spp of the depth sweep")
+    parser.add_argument(
+        "--xml",
+        action="store_true",
+        help="compare the hand-written Mitsuba files of tests/data/mitsuba instead",
+    )
     args = parser.parse_args(argv)
     if args.quick:
         args.size, args.spp, args.mitsuba_spp, args.mitsuba_seeds = 32, 64, 256, 16
@@ -286,6 +372,13 @@ def main(argv=None) -> bool:
     """Run the comparisons; print tables; write CSV + PNG. **Returns:** whether all passed."""
     args = parse_args(argv)
     mi = _mitsuba.setup()
+    if args.xml:
+        print(
+            f"Mitsuba files {', '.join(XML_SCENES)} at {args.size}x{args.size}, "
+            f"{jax.devices()[0].device_kind}, Mitsuba {mi.__version__} {_mitsuba.VARIANT}"
+        )
+        rows, panels, labels = xml_comparisons(args, mi)
+        return _report(args, rows, panels, labels, "validate_mitsuba_xml")
     scene = cornell_box((args.size, args.size))
     masks = region_masks(scene)
     configs = [(f"depth {d}, no roulette", d, False, args.sweep_spp) for d in (1, 2, 3)]
@@ -313,12 +406,17 @@ def main(argv=None) -> bool:
         )
         rows += compare(label, masks, (mc_img, mc_var), (mi_img, mi_var))
         panels.append((label, mc_img, mi_img, pixel_z(mc_img, mc_var, mi_img, mi_var)))
-    for label, *_ in configs:
+    return _report(args, rows, panels, [label for label, *_ in configs], "validate_mitsuba")
+
+
+def _report(args, rows, panels, labels, stem: str) -> bool:
+    """Print each comparison's table, write `stem.csv` and `stem.png`; whether all passed."""
+    for label in labels:
         print_table(rows, label)
-    _write_csv(args.out / "validate_mitsuba.csv", rows)
-    write_figure(args.out / "validate_mitsuba.png", panels, rows)
+    _write_csv(args.out / f"{stem}.csv", rows)
+    write_figure(args.out / f"{stem}.png", panels, rows)
     passed = all(r["passed"] for r in rows)
-    print(f"\noverall: {'PASS' if passed else 'FAIL'}; wrote {args.out}/validate_mitsuba.csv, .png")
+    print(f"\noverall: {'PASS' if passed else 'FAIL'}; wrote {args.out}/{stem}.csv, .png")
     return passed
 
 

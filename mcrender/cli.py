@@ -251,7 +251,8 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="BRIGHTNESS",
         help="a point light just above the camera, bright enough that a white diffuse surface "
-        "facing it at the look-at point has radiance BRIGHTNESS (default 1)",
+        "facing it at the look-at point (on the view axis, as far as the scene's center) has "
+        "radiance BRIGHTNESS (default 1)",
     )
     r.add_argument(
         "--seed",
@@ -415,8 +416,15 @@ def _add_lights(args, scene):
         cam = scene.camera
         lo, hi = scene.bounds()
         radius = 0.5 * float(np.linalg.norm(np.asarray(hi) - np.asarray(lo)))
-        position = np.asarray(cam.eye) + 0.25 * radius * np.asarray(cam.up)
-        target = np.asarray(args.look_at) if args.look_at is not None else 0.5 * (lo + hi)
+        eye, forward = np.asarray(cam.eye), np.asarray(cam.forward)
+        position = eye + 0.25 * radius * np.asarray(cam.up)
+        # The look-at point: --look-at, else on the view axis as far as the scene's center.
+        center = 0.5 * (np.asarray(lo) + np.asarray(hi))
+        target = (
+            np.asarray(args.look_at)
+            if args.look_at is not None
+            else (eye + forward * float(np.linalg.norm(center - eye)))
+        )
         distance2 = float(np.sum((target - position) ** 2))
         extra.append(PointLights(position[None], np.pi * args.headlight * distance2))
     if extra:

@@ -6,7 +6,8 @@ as Mitsuba 3 does) and returns the fields of a `Scene` together with the file's
 The syntax (`<default>`, `$name`, `<include>`, `<path>`, `id`/`<ref>`, `<alias>`):
 `mcrender.io.mitsuba_document`. An element or property outside this subset is an
 error naming it, its line and its file (`MitsubaXMLError`), never a silent
-approximation; the two documented approximations warn.
+approximation; the approximations and ignored settings documented below are warned
+about (`UserWarning`, naming the element, line and file).
 
 **Shapes** (every shape takes `to_world` and `flip_normals`; the shape's `<bsdf>` or
 `<ref>`, or Mitsuba's default without one: a one-sided `diffuse` of reflectance 0.5,
@@ -25,9 +26,11 @@ approximation; the two documented approximations warn.
   `matrix` (16 or 9 numbers, row-major), `lookat`, each left-multiplied onto the
   ones before it (Mitsuba's order: the first listed acts first). Normals transform by
   the inverse transpose; a mirroring transform reverses the winding, so the front
-  side stays the side the transformed normal points to (as in Mitsuba).
-  `flip_normals` swaps the sides. Non-uniform scales of a `disk` or `sphere` are
-  refused, as Mitsuba refuses them.
+  side stays the side the transformed normal points to. Mitsuba 3.9 does the same for
+  `rectangle`, `disk`, `cube` and meshes with vertex normals in their file (it turns a
+  mirrored `sphere` inside out), but flips the front side of a mirrored `obj`/`ply`
+  without them (its later versions do not): warned. `flip_normals` swaps the sides.
+  Non-uniform scales of a `disk` or `sphere` are refused, as Mitsuba refuses them.
 
 **BSDFs**. Mitsuba's opaque BSDFs are one-sided (black from behind) unless wrapped in
 `twosided`; the mapping keeps that (`MaterialTable.two_sided`):
@@ -54,9 +57,11 @@ approximation; the two documented approximations warn.
   mcrender model: `roughconductor`, `roughdielectric`, `plastic`, `roughplastic`,
   `principled`, ... are refused (`BlinnPhong` is not Mitsuba's microfacet Blinn).
 
-**Emitters**: `area` (`radiance`, one-sided, in a shape), `point` (`intensity` in
-W/sr, `position` or `to_world`), `constant` (`radiance`) -> `ConstantSky`. Others
-(`envmap`, `directional`, `spot`, ...) are refused.
+**Emitters**: `area` (`radiance`, in a shape; one-sided, on the side of the geometric
+normal, where Mitsuba tests the shading normal: the same for flat-shaded emitters),
+`point` (`intensity` in W/sr, `position` or `to_world`) -> `PointLights`, `constant`
+(`radiance`) -> `ConstantSky`. Others (`envmap`, `directional`, `spot`, ...) are
+refused.
 
 **Sensor** `perspective` (the first sensor; others are ignored with a warning) and
 `thinlens` (`aperture_radius`, `focus_distance`): `to_world` (a rigid motion, possibly
@@ -82,8 +87,9 @@ file's format) are ignored.
 
 **Sampler** `independent`, `stratified`, `multijitter`, `orthogonal`, `ldsampler`:
 `sample_count` -> `spp`, `seed` -> `seed`. mcrender draws its own (stratified)
-samples: a different unbiased estimator of the same image. `jitter=false` (a biased
-fixed grid) is refused.
+samples: a different estimator of the same image (mcrender's is unbiased; the seed
+seeds mcrender's key, not Mitsuba's sequence). `jitter=false` (a biased fixed grid) is
+refused.
 
 **Integrator** `path`: `max_depth` (`-1`, the default: unbounded -> `None`), `rr_depth`
 (default 5) -> `RenderSettings`; `hide_emitters=true` is refused. Other integrators
@@ -109,7 +115,15 @@ from mcrender.bsdf import AbstractBSDF, Dielectric, Lambert, Mirror, ModifiedPho
 from mcrender.camera import Camera, CameraError
 from mcrender.emitters import ConstantSky, PointLights
 from mcrender.io import tessellation
-from mcrender.io.mitsuba_document import Document, Element, MitsubaXMLError, read_document
+from mcrender.io.mitsuba_document import (
+    OBJECT_TAGS,
+    PROPERTY_TAGS,
+    Document,
+    Element,
+    MitsubaXMLError,
+    Plugin,
+    read_document,
+)
 from mcrender.io.settings import RenderSettings
 
 __all__ = [
@@ -146,32 +160,6 @@ IOR_PRESETS = {
 }
 """Mitsuba 3's named indices of refraction for `int_ior`/`ext_ior` (read from Mitsuba 3.9)."""
 
-_PROPERTY_TAGS = {
-    "float",
-    "integer",
-    "boolean",
-    "string",
-    "point",
-    "vector",
-    "rgb",
-    "spectrum",
-    "transform",
-    "srgb",
-}
-_OBJECT_TAGS = {
-    "shape",
-    "bsdf",
-    "emitter",
-    "sensor",
-    "film",
-    "rfilter",
-    "sampler",
-    "integrator",
-    "texture",
-    "medium",
-    "phase",
-    "volume",
-}
 _SHAPES = ("obj", "ply", "rectangle", "cube", "disk", "sphere")
 _BSDFS = ("diffuse", "conductor", "dielectric", "twosided", "phong")
 _EMITTERS = ("area", "point", "constant")
@@ -180,263 +168,6 @@ _FILTERS = {"box": "box", "tent": "tent", "gaussian": "gaussian"}
 _SAMPLERS = ("independent", "stratified", "multijitter", "orthogonal", "ldsampler")
 _FILM_DIAGONAL_MM = math.hypot(36.0, 24.0)
 """The diagonal of 35 mm film (36 x 24 mm), for `focal_length`."""
-
-
-# ----- properties ---------------------------------------------------------------------
-
-
-def _numbers(element: Element, text: str, what: str) -> list[float]:
-    """The numbers of a comma- or space-separated attribute value."""
-    try:
-        return [float(t) for t in text.replace(",", " ").split()]
-    except ValueError:
-        raise element.error(f"{what} {text!r} is not a list of numbers.") from None
-
-
-def _xyz(element: Element, default: float) -> np.ndarray:
-    """`value="x, y, z"` (one number: all three) or the attributes `x`, `y`, `z`."""
-    if "value" in element.attributes:
-        v = _numbers(element, element.attributes["value"], "the value")
-        if len(v) == 1 and element.tag in ("scale",):
-            v = v * 3
-        if len(v) != 3:
-            raise element.error(f"expected 3 numbers, got {len(v)}.")
-        return np.asarray(v)
-    return np.asarray(
-        [
-            _numbers(element, element.attributes.get(c, str(default)), f"the {c} value")[0]
-            for c in "xyz"
-        ]
-    )
-
-
-def _rotation(axis: np.ndarray, degrees: float) -> np.ndarray:
-    """The rotation by `degrees` counterclockwise about `axis` (Rodrigues' formula)."""
-    a = axis / np.linalg.norm(axis)
-    theta = math.radians(degrees)
-    K = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-    return np.eye(3) + math.sin(theta) * K + (1.0 - math.cos(theta)) * (K @ K)
-
-
-def _basis_first_axis(n: np.ndarray) -> np.ndarray:
-    """The first tangent of the orthonormal basis of Duff et al. (2017) around unit `n`
-    (the up vector Mitsuba gives a `<lookat>` without one)."""
-    sign = math.copysign(1.0, n[2])
-    a = -1.0 / (sign + n[2])
-    b = n[0] * n[1] * a
-    return np.array([1.0 + sign * n[0] * n[0] * a, sign * b, -sign * n[0]])
-
-
-def _look_at(origin: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.ndarray:
-    """Mitsuba's `look_at`: columns `(up x dir, dir x (up x dir), dir, origin)` normalized."""
-    direction = target - origin
-    direction = direction / np.linalg.norm(direction)
-    left = np.cross(up, direction)
-    left = left / np.linalg.norm(left)
-    new_up = np.cross(direction, left)
-    m = np.eye(4)
-    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = left, new_up, direction, origin
-    return m
-
-
-def _transform_step(op: Element) -> np.ndarray:
-    """The 4x4 matrix of one `<translate>`, `<rotate>`, `<scale>`, `<matrix>`, `<lookat>`."""
-    m = np.eye(4)
-    if op.tag == "translate":
-        m[:3, 3] = _xyz(op, 0.0)
-    elif op.tag == "scale":
-        m[:3, :3] = np.diag(_xyz(op, 1.0))
-    elif op.tag == "rotate":
-        axis = _xyz(op, 0.0)
-        if "angle" not in op.attributes or not np.any(axis != 0):
-            raise op.error("a <rotate> needs a nonzero axis (x, y, z or value) and an angle.")
-        m[:3, :3] = _rotation(axis, _numbers(op, op.attributes["angle"], "the angle")[0])
-    elif op.tag == "matrix":
-        values = _numbers(op, op.attributes.get("value", ""), "the matrix")
-        if len(values) == 16:
-            m = np.asarray(values).reshape(4, 4)
-        elif len(values) == 9:
-            m[:3, :3] = np.asarray(values).reshape(3, 3)
-        else:
-            raise op.error(f"a <matrix> needs 16 or 9 numbers (row-major), got {len(values)}.")
-    elif op.tag == "lookat":
-        if "origin" not in op.attributes or "target" not in op.attributes:
-            raise op.error("a <lookat> needs the attributes `origin` and `target`.")
-        origin = np.asarray(_numbers(op, op.attributes["origin"], "the origin"))
-        target = np.asarray(_numbers(op, op.attributes["target"], "the target"))
-        up = np.asarray(_numbers(op, op.attributes.get("up", "0 0 0"), "the up vector"))
-        if origin.shape != (3,) or target.shape != (3,) or up.shape != (3,):
-            raise op.error("the origin, target and up of a <lookat> need 3 numbers each.")
-        if np.allclose(origin, target):
-            raise op.error("the <lookat> origin and target coincide.")
-        if not np.any(up != 0):  # Mitsuba's choice: the first axis of its basis of `dir`
-            up = _basis_first_axis((target - origin) / np.linalg.norm(target - origin))
-        if np.linalg.norm(np.cross(up, target - origin)) < 1e-9 * np.linalg.norm(up):
-            raise op.error("the <lookat> up vector is parallel to the view direction.")
-        m = _look_at(origin, target, up)
-    else:
-        raise op.error(
-            "a <transform> may hold <translate>, <rotate>, <scale>, <matrix> and <lookat> only."
-        )
-    if not np.all(np.isfinite(m)):
-        raise op.error("the transformation is not finite.")
-    return m
-
-
-def _transform(element: Element) -> np.ndarray:
-    """A `<transform>`: its steps left-multiplied in order (the first acts first)."""
-    m = np.eye(4)
-    for op in element.children:
-        m = _transform_step(op) @ m
-    return m
-
-
-class _Plugin:
-    """An object element's properties and nested objects, each to be read exactly once.
-
-    `finish` raises for any property that no reader asked for, so a property outside the
-    subset (or a misspelled one) is reported instead of silently dropped.
-    """
-
-    def __init__(self, element: Element, document: Document):
-        self.element = element
-        self.document = document
-        self.properties: dict[str, Element] = {}
-        self.objects: list[tuple[Element, Element]] = []  # (object, where it was written)
-        self.used: set[str] = set()
-        for child in element.children:
-            if child.tag in _PROPERTY_TAGS or (child.tag == "texture" and child.name):
-                self._add_property(child)
-            elif child.tag == "ref":
-                self.objects.append((document.resolve(child), child))
-            elif child.tag in _OBJECT_TAGS:
-                self.objects.append((child, child))
-            else:
-                raise child.error(
-                    f"<{child.tag}> is not an element of Mitsuba's scene format (inside "
-                    f"{element.where()})."
-                )
-
-    def _add_property(self, child: Element) -> None:
-        if child.name is None:
-            raise child.error(f"a <{child.tag}> property needs a `name` attribute.")
-        if child.name in self.properties:
-            raise child.error(f"the property {child.name!r} is given twice.")
-        self.properties[child.name] = child
-
-    def take(self, name: str, tags: Sequence[str]) -> Element | None:
-        """The property element `name` (marked as read), or `None`; checks its tag."""
-        element = self.properties.get(name)
-        if element is None:
-            return None
-        self.used.add(name)
-        if element.tag == "texture":
-            raise element.error(
-                f"the property {name!r} is a texture; mcrender reads constant values only "
-                "(an <rgb>, a one-value <spectrum> or a <float>)."
-            )
-        if element.tag == "srgb":
-            raise element.error("<srgb> is not supported; give linear RGB with <rgb>.")
-        if element.tag not in tags:
-            raise element.error(
-                f"the property {name!r} must be given as <{'> or <'.join(tags)}>, not "
-                f"<{element.tag}>."
-            )
-        return element
-
-    def _value(self, element: Element) -> str:
-        if "value" not in element.attributes:
-            raise element.error("the property has no `value` attribute.")
-        return element.attributes["value"]
-
-    def float(self, name: str, default: float | None) -> float | None:
-        """A `<float>` (or `<integer>`) property."""
-        element = self.take(name, ("float", "integer"))
-        if element is None:
-            return default
-        values = _numbers(element, self._value(element), "the value")
-        if len(values) != 1 or not math.isfinite(values[0]):
-            raise element.error(f"the property {name!r} must be one finite number.")
-        return values[0]
-
-    def integer(self, name: str, default: int | None) -> int | None:
-        """An `<integer>` property."""
-        element = self.take(name, ("integer",))
-        if element is None:
-            return default
-        try:
-            return int(self._value(element))
-        except ValueError:
-            raise element.error(f"the property {name!r} must be an integer.") from None
-
-    def boolean(self, name: str, default: bool) -> bool:
-        """A `<boolean>` property (`true`/`false`, any case)."""
-        element = self.take(name, ("boolean",))
-        if element is None:
-            return default
-        text = self._value(element).lower()
-        if text not in ("true", "false"):
-            raise element.error(f"the property {name!r} must be true or false.")
-        return text == "true"
-
-    def string(self, name: str, default: str | None) -> str | None:
-        """A `<string>` property."""
-        element = self.take(name, ("string",))
-        return default if element is None else self._value(element)
-
-    def point(self, name: str, default) -> np.ndarray | None:
-        """A `<point>` or `<vector>` property."""
-        element = self.take(name, ("point", "vector"))
-        return default if element is None else _xyz(element, 0.0)
-
-    def rgb(self, name: str, default) -> np.ndarray | None:
-        """A constant color: `<rgb>` (1 or 3 values), one-value `<spectrum>`, or `<float>`."""
-        element = self.take(name, ("rgb", "spectrum", "float"))
-        if element is None:
-            return None if default is None else np.broadcast_to(np.asarray(default, float), 3)
-        if element.tag == "spectrum" and ("filename" in element.attributes or element.type):
-            raise element.error(
-                "spectra from files or plugins (e.g. blackbody) are not supported; give the "
-                "linear RGB value with <rgb>."
-            )
-        text = self._value(element)
-        if element.tag == "spectrum" and ":" in text:
-            raise element.error(
-                "spectra given per wavelength are not supported (mcrender renders RGB); give "
-                "the linear RGB value with <rgb>."
-            )
-        values = _numbers(element, text, "the value")
-        if len(values) not in (1, 3) or (element.tag != "rgb" and len(values) != 1):
-            raise element.error(f"the color {name!r} needs one or three numbers.")
-        color = np.broadcast_to(np.asarray(values, float), 3)
-        if not np.all(np.isfinite(color)):
-            raise element.error(f"the color {name!r} is not finite.")
-        return color
-
-    def transform(self, name: str) -> np.ndarray | None:
-        """A `<transform>` property as a 4x4 matrix, or `None`."""
-        element = self.take(name, ("transform",))
-        return None if element is None else _transform(element)
-
-    def nested(self, tag: str) -> list[tuple[Element, Element]]:
-        """The nested (or referenced) objects with `tag`: `(object, where written)`."""
-        return [(obj, at) for obj, at in self.objects if obj.tag == tag]
-
-    def ignore(self, *names: str) -> None:
-        """Mark properties as read that mcrender ignores (documented in the module docstring)."""
-        self.used.update(n for n in names if n in self.properties)
-
-    def finish(self, allowed_objects: Sequence[str] = ()) -> None:
-        """Raise for any property not read and any nested object not allowed here."""
-        for name, element in self.properties.items():
-            if name not in self.used:
-                raise element.error(
-                    f"{self.element.where()} has the property {name!r}, which mcrender does "
-                    "not read (it is outside the supported subset, or misspelled)."
-                )
-        for obj, at in self.objects:
-            if obj.tag not in allowed_objects:
-                raise at.error(f"a <{obj.tag}> is not supported inside {self.element.where()}.")
 
 
 def _unsupported(element: Element, kind: str, supported: Sequence[str], hint: str = ""):
@@ -456,7 +187,7 @@ def _film(element: Element | None, document: Document) -> tuple[int, int, str, b
         return 768, 576, "gaussian", False
     if element.type != "hdrfilm":
         raise _unsupported(element, "film", ("hdrfilm",))
-    film = _Plugin(element, document)
+    film = Plugin(element, document)
     width, height = film.integer("width", 768), film.integer("height", 576)
     if width < 1 or height < 1:
         raise element.error(f"the film size must be positive, got {width} x {height}.")
@@ -483,7 +214,7 @@ def _filter(element: Element, document: Document) -> str:
     """mcrender's pixel filter for an `<rfilter>` (`box`, `tent` radius 1, `gaussian` 0.5)."""
     if element.type not in _FILTERS:
         raise _unsupported(element, "reconstruction filter", tuple(_FILTERS))
-    plugin = _Plugin(element, document)
+    plugin = Plugin(element, document)
     if element.type == "tent":
         radius = plugin.float("radius", 1.0)
         if radius != 1.0:
@@ -504,7 +235,7 @@ def _sampler(element: Element | None, document: Document) -> tuple[int, int]:
         return 4, 0
     if element.type not in _SAMPLERS:
         raise _unsupported(element, "sampler", _SAMPLERS)
-    sampler = _Plugin(element, document)
+    sampler = Plugin(element, document)
     spp, seed = sampler.integer("sample_count", 4), sampler.integer("seed", 0)
     if not sampler.boolean("jitter", True):
         raise element.error(
@@ -529,7 +260,7 @@ def _integrator(element: Element | None, document: Document) -> dict:
             ("path",),
             "Pick mcrender's integrator on the command line (--integrator) or in Python.",
         )
-    plugin = _Plugin(element, document)
+    plugin = Plugin(element, document)
     max_depth, rr_depth = plugin.integer("max_depth", -1), plugin.integer("rr_depth", 5)
     if plugin.boolean("hide_emitters", False):
         raise element.error("hide_emitters=true is not supported (emitters are always seen).")
@@ -566,7 +297,7 @@ def _settings(document: Document, resolution) -> tuple[RenderSettings, Element |
     if sensor is not None:
         if sensor.type not in _SENSORS:
             raise _unsupported(sensor, "sensor", _SENSORS)
-        plugin = _Plugin(sensor, document)
+        plugin = Plugin(sensor, document)
         films, samplers = plugin.nested("film"), plugin.nested("sampler")
         width, height, pixel_filter, border = _film(films[0][0] if films else None, document)
         spp, seed = _sampler(samplers[0][0] if samplers else None, document)
@@ -602,7 +333,7 @@ def _similarity(linear: np.ndarray) -> bool:
     return scale > 0 and np.allclose(gram, scale * np.eye(3), rtol=0, atol=1e-6 * scale)
 
 
-def _vertical_fov(plugin: _Plugin) -> tuple[float, str]:
+def _vertical_fov(plugin: Plugin) -> tuple[float, str]:
     """`(fov, fov_axis)` from `fov`/`fov_axis` or `focal_length` (35 mm equivalent)."""
     element = plugin.element
     fov = plugin.float("fov", None)
@@ -626,7 +357,7 @@ def _camera(sensor: Element, document: Document, resolution: tuple[int, int]) ->
     """The mcrender `Camera` of a `perspective` or `thinlens` sensor (module docstring)."""
     if sensor.type not in _SENSORS:
         raise _unsupported(sensor, "sensor", _SENSORS)
-    plugin = _Plugin(sensor, document)
+    plugin = Plugin(sensor, document)
     to_world = plugin.transform("to_world")
     m = np.eye(4) if to_world is None else to_world
     linear = m[:3, :3]
@@ -705,7 +436,7 @@ class _Material:
         self.bsdf, self.two_sided, self.name = bsdf, two_sided, name
 
 
-def _reflectance(plugin: _Plugin, name: str, default) -> np.ndarray:
+def _reflectance(plugin: Plugin, name: str, default) -> np.ndarray:
     """A color property that must lie in [0, 1] (a reflectance)."""
     element = plugin.properties.get(name)
     value = plugin.rgb(name, default)
@@ -717,7 +448,7 @@ def _reflectance(plugin: _Plugin, name: str, default) -> np.ndarray:
     return value
 
 
-def _ior(plugin: _Plugin, name: str, default: str) -> float:
+def _ior(plugin: Plugin, name: str, default: str) -> float:
     """An index of refraction: a number or one of Mitsuba's named media."""
     element = plugin.properties.get(name)
     if element is not None and element.tag == "string":
@@ -734,11 +465,11 @@ def _ior(plugin: _Plugin, name: str, default: str) -> float:
     return value
 
 
-def _diffuse(plugin: _Plugin) -> AbstractBSDF:
+def _diffuse(plugin: Plugin) -> AbstractBSDF:
     return Lambert(jnp.asarray(_reflectance(plugin, "reflectance", 0.5), jnp.float32))
 
 
-def _conductor(plugin: _Plugin, approximate: bool) -> AbstractBSDF:
+def _conductor(plugin: Plugin, approximate: bool) -> AbstractBSDF:
     element = plugin.element
     material = plugin.string("material", "none")
     tint = _reflectance(plugin, "specular_reflectance", 1.0)
@@ -771,7 +502,7 @@ def _conductor(plugin: _Plugin, approximate: bool) -> AbstractBSDF:
     return Mirror(jnp.asarray(r0 * tint, jnp.float32))
 
 
-def _dielectric(plugin: _Plugin) -> AbstractBSDF:
+def _dielectric(plugin: Plugin) -> AbstractBSDF:
     for name in ("specular_reflectance", "specular_transmittance"):
         value = plugin.rgb(name, 1.0)
         if not np.all(value == 1.0):
@@ -782,7 +513,7 @@ def _dielectric(plugin: _Plugin) -> AbstractBSDF:
     return Dielectric(jnp.asarray(interior / exterior, jnp.float32))
 
 
-def _phong(plugin: _Plugin) -> AbstractBSDF:
+def _phong(plugin: Plugin) -> AbstractBSDF:
     kd = _reflectance(plugin, "diffuse_reflectance", 0.5)
     ks = _reflectance(plugin, "specular_reflectance", 0.2)
     exponent = plugin.float("exponent", 30.0)
@@ -839,9 +570,9 @@ class _SceneReader:
                 self._emitter(element)
             elif element.tag in ("sensor", "integrator"):
                 continue
-            elif element.tag in _OBJECT_TAGS:
+            elif element.tag in OBJECT_TAGS:
                 raise element.error(self._unsupported_object(element))
-            elif element.tag in _PROPERTY_TAGS or element.tag == "ref":
+            elif element.tag in PROPERTY_TAGS or element.tag == "ref":
                 raise element.error("a scene-level property or reference has no meaning here.")
             else:
                 raise element.error(f"<{element.tag}> is not an element of Mitsuba's format.")
@@ -864,7 +595,7 @@ class _SceneReader:
         """
         if id(element) in self.materials:
             return self.materials[id(element)]
-        plugin = _Plugin(element, self.document)
+        plugin = Plugin(element, self.document)
         name = element.attributes.get("id") or owner or f"{element.type} (line {element.line})"
         kind = element.type
         if kind == "twosided":
@@ -884,7 +615,7 @@ class _SceneReader:
         self.materials[id(element)] = material
         return material
 
-    def _twosided(self, plugin: _Plugin, name: str) -> _Material:
+    def _twosided(self, plugin: Plugin, name: str) -> _Material:
         nested = plugin.nested("bsdf")
         if len(nested) != 1:
             raise plugin.element.error(
@@ -899,7 +630,7 @@ class _SceneReader:
     # --- shapes ---
 
     def _shape(self, element: Element) -> None:
-        plugin = _Plugin(element, self.document)
+        plugin = Plugin(element, self.document)
         kind = element.type
         v, f, n, file_normals = self._geometry(plugin)
         m = plugin.transform("to_world")
@@ -939,7 +670,7 @@ class _SceneReader:
             f, n = f[:, ::-1], (None if n is None else -n)
         self._add_part(v, f, n, material, emission, name, element)
 
-    def _geometry(self, plugin: _Plugin):
+    def _geometry(self, plugin: Plugin):
         kind = plugin.element.type
         if kind in ("obj", "ply"):
             return self._mesh_file(plugin)
@@ -956,7 +687,7 @@ class _SceneReader:
             hint = "Convert the mesh to PLY (e.g. with Mitsuba's Python API) and use type 'ply'."
         raise _unsupported(plugin.element, "shape", _SHAPES, hint)
 
-    def _mesh_file(self, plugin: _Plugin):
+    def _mesh_file(self, plugin: Plugin):
         import trimesh
 
         from mcrender.io.mesh_files import _scene_instances
@@ -1006,7 +737,7 @@ class _SceneReader:
                 f"a shape's emitter must be 'area', got {element.type!r} (point and constant "
                 "lights go at the top level)."
             )
-        plugin = _Plugin(element, self.document)
+        plugin = Plugin(element, self.document)
         radiance = plugin.rgb("radiance", 1.0)
         plugin.ignore("sampling_weight")
         plugin.finish()
@@ -1027,7 +758,7 @@ class _SceneReader:
     # --- lights ---
 
     def _emitter(self, element: Element) -> None:
-        plugin = _Plugin(element, self.document)
+        plugin = Plugin(element, self.document)
         if element.type == "point":
             to_world = plugin.transform("to_world")
             position = plugin.point("position", None)
