@@ -1,9 +1,9 @@
 """The `mcrender` command line: render a scene, or run the experiments.
 
-    mcrender render [SCENE | cornell-box] [--integrator path|ao|direct|radiosity]
-                    [--spp N] [--resolution WxH] [--max-depth D|inf] [--roulette]
+    mcrender render [SCENE | cornell-box] [-D NAME=VALUE] [--integrator path|ao|direct|radiosity]
+                    [--spp N] [--resolution WxH] [--max-depth D|inf] [--roulette] [--filter F]
                     [--camera auto|file] [--view DIR] [--look-from P] [--look-at P] [--fov DEG]
-                    [--sky RADIANCE] [--headlight [BRIGHTNESS]] [--seed S] [--out FILE]
+                    [--sky RADIANCE] [--headlight [BRIGHTNESS]] [--seed S] [--out FILE] [--stderr]
     mcrender experiment NAME | all [--quick] [--out DIR]
 
 `mcrender render` alone renders the built-in Cornell box with the MIS path tracer. A
