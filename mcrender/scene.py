@@ -17,9 +17,12 @@ which is the emitting side of area lights) and areas, optional per-vertex shadin
 normals interpolated with the barycentrics (flipped into the hemisphere of `n_g`),
 and a material id per triangle (int32). Moving meshes: `mcrender.assembly`.
 
-**Two-sided shading.** Opaque BSDFs are two-sided: the local frame's normal is the
-shading normal flipped to the side of `wo`. Dielectrics keep the true orientation
-(the inside of a closed mesh is where its normals point away from).
+**Two-sided shading.** By default opaque BSDFs are two-sided: the local frame's normal
+is the shading normal flipped to the side of `wo`. Dielectrics keep the true
+orientation (the inside of a closed mesh is where its normals point away from). Every
+constructor takes `two_sided` to make opaque materials one-sided (as Mitsuba's are
+unless wrapped in `twosided`): the frame is then never flipped, and seen from behind
+the BSDF has `wo` below its surface, so it reflects nothing (black).
 """
 
 import dataclasses
@@ -40,6 +43,7 @@ from mcrender.assembly import (
     MovingMesh,
     SceneError,
     _assemble,
+    _collect_emitters,
     _host_faces,
     _host_vertices,
     _rgb_tuple,
@@ -50,12 +54,20 @@ from mcrender.camera import Camera
 from mcrender.emitters import ConstantSky, Emitters, LightSample, PointLights
 from mcrender.frame import dot, safe_divide, safe_normalize, to_local, to_world
 from mcrender.interaction import SurfaceInteraction
-from mcrender.io import SUPPORTED_FORMATS, read_mesh_file
+from mcrender.io import (
+    MITSUBA_FORMATS,
+    SUPPORTED_FORMATS,
+    RenderSettings,
+    read_mesh_file,
+    read_mitsuba_xml,
+)
 from mcrender.materials import MaterialTable
 
 __all__ = [
+    "MITSUBA_FORMATS",
     "SUPPORTED_FORMATS",
     "MaterialTable",
+    "RenderSettings",
     "Mesh",
     "Scene",
     "SceneError",
@@ -117,6 +129,7 @@ class Scene(eqx.Module):
         camera: Camera | None = None,
         vertex_normals=None,
         material_names: Sequence[str] | None = None,
+        two_sided: bool | Sequence[bool | None] | None = None,
         light_selection: str = "power",
         name: str = "Scene.from_arrays",
     ) -> "Scene":
@@ -132,6 +145,10 @@ class Scene(eqx.Module):
         - `camera`: a `Camera` (optional; rendering needs one).
         - `vertex_normals`: `(V, 3)` shading normals, or `None` for flat shading.
         - `material_names`: names for messages and inspection.
+        - `two_sided`: per material `True` (scatters on both sides), `False` (only on
+          the front, the side of `(p1 - p0) x (p2 - p0)`: black from behind) or `None`
+          (the default: two-sided for opaque BSDFs, one-sided for dielectrics); or one
+          bool for every opaque material. A dielectric cannot be two-sided.
         - `light_selection`: `"power"` or `"uniform"` (see `Emitters.build`).
         - `name`: the source named in error messages.
 
@@ -157,6 +174,7 @@ class Scene(eqx.Module):
                 camera=camera,
                 light_selection=light_selection,
                 source=name,
+                two_sided=two_sided,
             )
         )
 
@@ -172,8 +190,9 @@ class Scene(eqx.Module):
     ) -> "Scene":
         """A scene combining several meshes, each with a material, emission and motion.
 
-        Each mesh becomes one material (its BSDF with its emission); meshes sharing the
-        same BSDF object and emission share a material id.
+        Each mesh becomes one material (its BSDF with its emission and sidedness,
+        `Mesh.two_sided`); meshes sharing the same BSDF object, emission and sidedness
+        share a material id.
 
         **Arguments:**
 
@@ -186,19 +205,20 @@ class Scene(eqx.Module):
         """
         if len(meshes) == 0:
             raise SceneError(f"{name}: the scene is empty (no meshes were given).")
-        parts, bsdfs, names, emission, keys = [], [], [], [], {}
+        parts, bsdfs, names, emission, sides, keys = [], [], [], [], [], {}
         for m in meshes:
             where = f"{name} (mesh {m.name!r})"
             v = _host_vertices(m.vertices, where)
             f = _host_faces(m.faces, where)
             material = m.material if m.material is not None else Lambert(0.5)
             radiance = (0.0, 0.0, 0.0) if m.emission is None else _rgb_tuple(m.emission)
-            key = (id(material), radiance)
+            key = (id(material), radiance, m.two_sided)
             if key not in keys:
                 keys[key] = len(bsdfs)
                 bsdfs.append(material)
                 names.append(m.name)
                 emission.append(radiance)
+                sides.append(m.two_sided)
             velocity = np.zeros(3) if m.velocity is None else np.asarray(m.velocity, np.float64)
             if velocity.shape != (3,) or not np.all(np.isfinite(velocity)):
                 raise SceneError(
@@ -226,6 +246,7 @@ class Scene(eqx.Module):
                 camera=camera,
                 light_selection=light_selection,
                 source=name,
+                two_sided=sides,
             )
         )
 
@@ -279,6 +300,36 @@ class Scene(eqx.Module):
             self.emitters.area.radiance.at[g].set(radiance),
         )
         emitters = dataclasses.replace(self.emitters, area=area).rebuild_selection()
+        return dataclasses.replace(self, emitters=emitters)
+
+    def with_emitters(self, emitters: Sequence[PointLights | ConstantSky]) -> "Scene":
+        """The scene with more lights: point lights added, a sky added (host, not jittable).
+
+        For lighting a loaded scene after its camera is known (`mcrender render`'s
+        `--headlight` and `--sky`). The light-selection distribution is rebuilt with the
+        scene's strategy.
+
+        **Arguments:**
+
+        - `emitters`: `PointLights` (any number) and at most one `ConstantSky`; the
+          scene must not have a sky already if one is given.
+
+        **Returns:** the new `Scene`; `SceneError` for invalid lights or a second sky.
+        """
+        extra = list(emitters)
+        if self.emitters.point is not None:
+            extra.insert(0, self.emitters.point)
+        if self.emitters.sky is not None:
+            extra.insert(0, self.emitters.sky)
+        point, sky = _collect_emitters(extra, self.source)
+        emitters = Emitters.build(
+            point=point,
+            area=self.emitters.area,
+            sky=sky,
+            num_triangles=self.num_triangles,
+            scene_radius=float(self.emitters.scene_radius),
+            strategy=self.emitters.strategy,
+        )
         return dataclasses.replace(self, emitters=emitters)
 
     def with_frozen_sampling(self) -> "Scene":
@@ -598,12 +649,98 @@ class Scene(eqx.Module):
         return self.emitters.sky_le(direction)
 
 
-def load(path: str | os.PathLike, **options) -> Scene:
-    """Load a scene file: a triangle mesh (OBJ with MTL, PLY, STL, GLB) through trimesh.
+_MESH_ONLY = ("default_material", "shading_normals")
+_XML_ONLY = (
+    "parameters",
+    "resolution",
+    "sphere_subdivisions",
+    "disk_segments",
+    "approximate_conductors",
+)
 
-    The options and what is read from each format: `mcrender.io.read_mesh_file`.
 
-    **Returns:** a validated `Scene`; `SceneError` for a missing, unreadable or
-    malformed file, an unsupported format or invalid contents.
+def load(
+    path: str | os.PathLike,
+    *,
+    camera: Camera | None = None,
+    emitters: Sequence[PointLights | ConstantSky] = (),
+    two_sided: bool | None = None,
+    light_selection: str = "power",
+    default_material: AbstractBSDF | None = None,
+    shading_normals: str | None = None,
+    parameters: dict | None = None,
+    resolution: tuple[int, int] | None = None,
+    sphere_subdivisions: int | None = None,
+    disk_segments: int | None = None,
+    approximate_conductors: bool | None = None,
+    with_settings: bool = False,
+) -> "Scene | tuple[Scene, RenderSettings]":
+    """Load a scene file, by its suffix: a Mitsuba scene (`.xml`) or a triangle mesh.
+
+    Mesh files (OBJ with MTL, PLY, STL, GLB) are read through trimesh
+    (`mcrender.io.read_mesh_file`: what is read from each format); Mitsuba 3 scene
+    files through `mcrender.io.read_mitsuba_xml` (the supported subset, and what each
+    element becomes, is in `mcrender.io.mitsuba_xml`).
+
+    **Arguments** (all formats):
+
+    - `path`: the file.
+    - `camera`: a `Camera` (mesh files carry none; for a Mitsuba file it replaces the
+      file's sensor).
+    - `emitters`: extra `PointLights` / `ConstantSky`.
+    - `two_sided`: `None` (each format's default: mesh files two-sided opaque
+      materials; Mitsuba files one-sided unless the BSDF is wrapped in `twosided`),
+      `True` or `False` for every opaque material (dielectrics keep their orientation).
+    - `light_selection`: `"power"` or `"uniform"`.
+    - `with_settings`: also return the file's `RenderSettings` (spp, depth, resolution,
+      pixel filter; all `None` for mesh files).
+
+    **Mesh files only:** `default_material` (the BSDF of geometry without a material,
+    default `Lambert(0.5)`), `shading_normals` (`"file"`, the default, `"flat"` or
+    `"smooth"`).
+
+    **Mitsuba files only:** `parameters` (values for `$name`, Mitsuba's `-D`),
+    `resolution` (replaces the film's `(width, height)`), `sphere_subdivisions`
+    (default 4), `disk_segments` (default 128), `approximate_conductors` (default
+    False). Passing an option of the other format is a `ValueError`.
+
+    **Returns:** a validated `Scene`, or `(scene, settings)` with `with_settings=True`;
+    `SceneError` for a missing, unreadable or malformed file, an unsupported format or
+    element, or invalid contents.
     """
-    return Scene(**read_mesh_file(path, **options))
+    common = dict(
+        camera=camera,
+        emitters=emitters,
+        two_sided=two_sided,
+        light_selection=light_selection,
+    )
+    options = dict(
+        default_material=default_material,
+        shading_normals=shading_normals,
+        parameters=parameters,
+        resolution=resolution,
+        sphere_subdivisions=sphere_subdivisions,
+        disk_segments=disk_segments,
+        approximate_conductors=approximate_conductors,
+    )
+    given = {name: value for name, value in options.items() if value is not None}
+    suffix = os.path.splitext(os.fspath(path))[1].lower()
+    if suffix in MITSUBA_FORMATS:
+        _check_options(given, _MESH_ONLY, "Mitsuba scene files", path)
+        fields, settings = read_mitsuba_xml(path, **common, **given)
+    else:
+        _check_options(given, _XML_ONLY, "mesh files", path)
+        fields, settings = read_mesh_file(path, **common, **given), RenderSettings()
+    scene = Scene(**fields)
+    return (scene, settings) if with_settings else scene
+
+
+def _check_options(given: dict, forbidden: Sequence[str], kind: str, path) -> None:
+    """A `ValueError` for an option of the other format."""
+    wrong = [name for name in forbidden if name in given]
+    if wrong:
+        other = "mesh files (OBJ, PLY, STL, GLB)" if wrong[0] in _MESH_ONLY else "Mitsuba files"
+        raise ValueError(
+            f"load({os.fspath(path)!r}): `{wrong[0]}` does not apply to {kind}; it is an "
+            f"option for {other}."
+        )
