@@ -437,8 +437,8 @@ def _shade_from(scene, origins):
 
     def one(si):
         wi = jnp.array([0.3, 0.0, 0.954]) * jnp.where(si.wo[2] > 0, 1.0, -1.0)
-        _, weight, pdf = scene.bsdf_sample(si, jnp.array([0.5, 0.3, 0.7]))
-        return scene.bsdf_eval(si, wi), weight, pdf, scene.shading_frame_normal(si)
+        sample = scene.bsdf_sample(si, jnp.array([0.5, 0.3, 0.7]))
+        return scene.bsdf_eval(si, wi), sample.weight, sample.pdf, scene.shading_frame_normal(si)
 
     return jax.vmap(one)(si)
 
