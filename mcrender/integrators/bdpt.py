@@ -76,7 +76,7 @@ from mcrender.integrators.base import AbstractIntegrator, Estimate, Splats
 from mcrender.integrators.roulette import MAX_SURVIVAL, max_component, russian_roulette
 from mcrender.interaction import SurfaceInteraction
 
-__all__ = ["HEURISTICS", "BidirectionalPathTracer"]
+__all__ = ["HEURISTICS", "BidirectionalPathTracer", "StrategyImages", "strategy_images"]
 
 HEURISTICS = ("balance", "power")
 """MIS heuristics: `p_s / Σ p_i` or `p_s² / Σ p_i²`."""
@@ -365,52 +365,87 @@ class BidirectionalPathTracer(AbstractIntegrator):
 
     def _connect_all(self, scene, sample) -> tuple[RGB, Splats]:
         """The weighted strategies `t ≥ 2` summed, and the `D` splats of `t = 1`."""
+        value, weight, raster = self.strategy_contributions(scene, sample)
+        if self.weighted:
+            value = value * weight[:, None]
+        table = self.strategies()
+        camera = np.flatnonzero(table[:, 1] >= 2)
+        splats = np.flatnonzero(table[:, 1] == 1)  # in order s = 1, …, D
+        total = jnp.zeros(3, jnp.float32)
+        for n in camera:  # a sum in a fixed order (N adds), the same for any batch shape
+            total = total + value[n]
+        if splats.size < self.max_depth:  # a single strategy (`only`)
+            position = (
+                jnp.zeros((self.max_depth, 2), jnp.float32).at[: splats.size].set(raster[splats])
+            )
+            contribution = (
+                jnp.zeros((self.max_depth, 3), jnp.float32).at[: splats.size].set(value[splats])
+            )
+            return total, Splats(position, contribution)
+        return total, Splats(raster[splats], value[splats])
+
+    def strategy_contributions(
+        self, scene, sample
+    ) -> tuple[Float[Array, "n 3"], Float[Array, " n"], Float[Array, "n 2"]]:
+        """Every strategy's unweighted contribution `C_{s,t}`, MIS weight and raster position.
+
+        One sample's camera and light subpaths, connected in every `(s, t)` of
+        `strategies()` (in that order). The raster position is where strategy `(s, 1)`
+        splats. Veach's pyramid and the per-strategy tests are made of these. The
+        strategies run as four loops, one per kind of connection (`_CASES`): each loop's
+        body computes its own kind only, and no loop is unrolled.
+        """
+        self._check_scene(scene)
         cam = self._camera_subpath(scene, sample)
         lit, origin = self._light_subpath(scene, sample)
-        table = jnp.asarray(self.strategies())
-        d = self.max_depth
-        zero = Splats(jnp.zeros((d, 2), jnp.float32), jnp.zeros((d, 3), jnp.float32))
-
-        def body(k, carry):
-            value, splats = carry
-            s, t = table[k, 0], table[k, 1]
-            conn = self._strategy(scene, sample, cam, lit, origin, s, t)
-            contribution = conn.value
-            if self.weighted:
-                contribution = contribution * self._mis_weight(cam, lit, origin, s, t, conn)
-            at_camera = t == 1
-            value = value + jnp.where(at_camera, 0.0, contribution)
-            slot = jnp.where(at_camera, s - 1, d)  # splat s - 1 is strategy (s, 1)
-            splats = Splats(
-                splats.position.at[slot].set(conn.raster, mode="drop"),
-                splats.value.at[slot].set(contribution, mode="drop"),
-            )
-            return value, splats
-
-        return jax.lax.fori_loop(0, table.shape[0], body, (jnp.zeros(3, jnp.float32), zero))
-
-    def _strategy(self, scene, sample, cam: _Subpath, lit: _Subpath, origin, s, t):
-        """Strategy `(s, t)`'s `_Connection`: its case's, with its shadow ray traced."""
-        z = _vertex(cam, t - 1)
-        z_prev = _vertex(cam, t - 2)
-        y = _vertex(lit, s - 1)
-        y_prev = _vertex(lit, s - 2)
-        cases = (  # the first that applies: (1, 1) is a camera connection, not NEE
-            (t == 1, _to_camera(scene, sample, y, y_prev, origin, s)),
-            (s == 0, _hit_emitter(scene, z, z_prev)),
-            (s == 1, _next_event(scene, sample, z, z_prev, t)),
+        table = self.strategies()
+        n = table.shape[0]
+        out = (
+            jnp.zeros((n, 3), jnp.float32),
+            jnp.zeros(n, jnp.float32),
+            jnp.zeros((n, 2), jnp.float32),
         )
-        conn = _join(scene, y, y_prev, z, z_prev)
-        for chosen, case in reversed(cases):
-            conn = jax.tree.map(lambda a, b, c=chosen: jnp.where(c, a, b), case, conn)
+        for case in _CASES:
+            rows = np.flatnonzero([_case_of(int(s), int(t)) is case for s, t in table])
+            if rows.size == 0:
+                continue
+
+            def body(j, out, case=case, rows=jnp.asarray(rows, jnp.int32)):
+                k = rows[j]
+                s, t = jnp.asarray(table)[k, 0], jnp.asarray(table)[k, 1]
+                conn = self._strategy(case, scene, sample, cam, lit, origin, s, t)
+                weight = self._mis_weight(cam, lit, origin, s, t, conn)
+                values, weights, rasters = out
+                return (
+                    values.at[k].set(conn.value),
+                    weights.at[k].set(weight),
+                    rasters.at[k].set(conn.raster),
+                )
+
+            out = jax.lax.fori_loop(0, rows.size, body, out)
+        return out
+
+    def _strategy(self, case, scene, sample, cam: _Subpath, lit: _Subpath, origin, s, t):
+        """Strategy `(s, t)`'s `_Connection` (of kind `case`), its shadow ray traced."""
+        z, z_prev = _vertex(cam, t - 1), _vertex(cam, t - 2)
+        y, y_prev = _vertex(lit, s - 1), _vertex(lit, s - 2)
+        if case is _hit_emitter:
+            conn = _hit_emitter(scene, z, z_prev)
+        elif case is _next_event:
+            conn = _next_event(scene, sample, z, z_prev, t)
+        elif case is _to_camera:
+            conn = _to_camera(scene, sample, y, y_prev, origin, s)
+        else:
+            conn = _join(scene, y, y_prev, z, z_prev)
         exists = (cam.valid[jnp.maximum(t - 1, 0)] | (t == 0)) & (
             lit.valid[jnp.maximum(s - 1, 0)] | (s == 0)
         )
         useful = exists & (max_component(conn.value) > 0)
-        origin_, direction = scene.masked_ray(useful & conn.shadowed, *conn.segment[:2])
+        if case is _hit_emitter:  # nothing to test: the camera subpath found the emitter
+            return conn._replace(value=jnp.where(useful, conn.value, 0.0))
+        origin_, direction = scene.masked_ray(useful, *conn.segment[:2])
         visible = ~scene.occluded(origin_, direction, conn.segment[2], sample.time)
-        keep = useful & (visible | ~conn.shadowed)
-        return conn._replace(value=jnp.where(keep, conn.value, 0.0))
+        return conn._replace(value=jnp.where(useful & visible, conn.value, 0.0))
 
     def _mis_weight(self, cam: _Subpath, lit: _Subpath, origin, s, t, conn) -> Scalar:
         r"""`w_{s,t} = 1 / (1 + Σ_{i ≠ s} (p_i / p_s)^β)` by the ratio recursion."""
@@ -458,16 +493,15 @@ class _Connection(NamedTuple):
     """One strategy's unweighted contribution and what its MIS weight needs.
 
     `value`: the contribution before visibility; `raster`: where it splats (`t = 1`);
-    `segment`: the shadow ray `(origin, direction, t_max)` and `shadowed` whether to test
-    it; the densities the connection implies for the MIS weight: `z_rev`, `z_prev_rev`
-    (`p←` of `z_{t-1}`, `z_{t-2}`), `y_rev`, `y_prev_rev` (of `y_{s-1}`, `y_{s-2}`), and for
-    `s = 1` the sampled light point's `p→` (`y_fwd`) and whether it is a point light.
+    `segment`: the shadow ray `(origin, direction, t_max)` (none for `s = 0`); the
+    densities the connection implies for the MIS weight: `z_rev`, `z_prev_rev` (`p←` of
+    `z_{t-1}`, `z_{t-2}`), `y_rev`, `y_prev_rev` (of `y_{s-1}`, `y_{s-2}`), and for `s = 1`
+    the sampled light point's `p→` (`y_fwd`) and whether it is a point light.
     """
 
     value: RGB
     raster: Float[Array, "2"]
     segment: tuple[Vec3, Vec3, Scalar]
-    shadowed: Bool[Array, ""]
     z_rev: Scalar
     z_prev_rev: Scalar
     y_rev: Scalar
@@ -499,7 +533,6 @@ def _connection(value, **kw) -> _Connection:
     defaults = dict(
         raster=jnp.zeros(2, jnp.float32),
         segment=(jnp.zeros(3, jnp.float32), jnp.ones(3, jnp.float32), zero),
-        shadowed=jnp.array(False),
         z_rev=zero,
         z_prev_rev=zero,
         y_rev=zero,
@@ -537,7 +570,6 @@ def _next_event(scene, sample, z: _At, z_prev: _At, t) -> _Connection:
     return _connection(
         jnp.where(z.usable & (light.pdf > 0), value, 0.0),
         segment=scene.shadow_ray(z.si, light),
-        shadowed=jnp.array(True),
         z_rev=_area_density(pdf_dir, light.point, z.si, True),
         z_prev_rev=_area_density(bsdf_back, z.si.position, z_prev.si, z_prev.on_surface),
         y_rev=_area_density(bsdf_to_light, z.si.position, point, ~light.is_delta),
@@ -566,7 +598,6 @@ def _to_camera(scene, sample, y: _At, y_prev: _At, origin: _LightOrigin, s) -> _
         jnp.where(y.usable | at_light, value, 0.0),
         raster=conn.raster,
         segment=(start, conn.point - start, jnp.asarray(1.0 - _SHADOW_EPSILON, jnp.float32)),
-        shadowed=jnp.array(True),
         y_rev=_area_density(pdf_dir, conn.point, y.si, y.on_surface & ~origin.is_point),
         y_prev_rev=_area_density(back, y.si.position, y_prev.si, y_prev.on_surface),
     )
@@ -586,7 +617,6 @@ def _join(scene, y: _At, y_prev: _At, z: _At, z_prev: _At) -> _Connection:
     return _connection(
         jnp.where(y.usable & z.usable, value, 0.0),
         segment=(start, end - start, jnp.asarray(1.0 - _SHADOW_EPSILON, jnp.float32)),
-        shadowed=jnp.array(True),
         z_rev=_area_density(pdf_y_to_z, y.si.position, z.si, True),
         z_prev_rev=_area_density(
             scene.bsdf_pdf(z.si, z.si.wo, -w), z.si.position, z_prev.si, z_prev.on_surface
@@ -598,6 +628,21 @@ def _join(scene, y: _At, y_prev: _At, z: _At, z_prev: _At) -> _Connection:
     )
 
 
+def _case_of(s: int, t: int):
+    """The kind of connection of strategy `(s, t)` (`(1, 1)` is a camera connection)."""
+    if t == 1:
+        return _to_camera
+    if s == 0:
+        return _hit_emitter
+    if s == 1:
+        return _next_event
+    return _join
+
+
+_CASES = (_hit_emitter, _next_event, _to_camera, _join)
+"""The four kinds of connection, each run as its own loop over its strategies."""
+
+
 def _set(array, index, value):
     """`array` with `array[index] = value` if `0 ≤ index`, unchanged otherwise."""
     return jnp.where(index >= 0, array.at[jnp.maximum(index, 0)].set(value), array)
@@ -606,3 +651,74 @@ def _set(array, index, value):
 def _remap0(pdf: Scalar) -> Scalar:
     """`pdf`, or 1 where it is 0: a ratio with a zero density counts as 1 (pbrt's remap0)."""
     return jnp.where(pdf != 0, pdf, 1.0)
+
+
+# ----------------------------------------------------------------------------------
+# Per-strategy images: Veach's pyramid
+# ----------------------------------------------------------------------------------
+
+
+class StrategyImages(NamedTuple):
+    """The image of every strategy `(s, t)` alone, chunk by chunk.
+
+    `pairs`: `(N, 2)` the strategies; `weighted`, `unweighted`: `(K, N, H, W, 3)` each
+    chunk's mean image of the MIS-weighted and of the unweighted contributions (a chunk's
+    images are independent of the other chunks': their spread gives error bars, pixels
+    correlated by splats included). The weighted images summed over `N` are the BDPT
+    image; an unweighted image is an unbiased estimate of the paths its strategy makes.
+    """
+
+    pairs: np.ndarray
+    weighted: np.ndarray
+    unweighted: np.ndarray
+
+
+def strategy_images(
+    scene, integrator: BidirectionalPathTracer, *, spp: int, key, chunk_spp: int = 4
+) -> StrategyImages:
+    """Render every strategy's own image (box filter), in `spp / chunk_spp` chunks.
+
+    Strategies with `t ≥ 2` add to their camera sample's pixel; `t = 1` strategies splat
+    (`mcrender.film.splat_image`, one batch of `H W` light subpaths per sample index).
+    """
+    from mcrender.film import BoxFilter, Strata, camera_sample, splat_image
+
+    if spp % chunk_spp:
+        raise ValueError(f"`spp` ({spp}) must be a multiple of `chunk_spp` ({chunk_spp}).")
+    width, height = scene.camera.resolution
+    num_pixels = width * height
+    strata = Strata.for_spp(spp)
+    pairs = integrator.strategies()
+
+    @jax.jit
+    def chunk(scene, first):
+        def one(j):
+            pixel = (j // chunk_spp).astype(jnp.uint32)
+            index = first + (j % chunk_spp).astype(jnp.uint32)
+            sample = camera_sample(scene, key, pixel, index, strata, "box")
+            return integrator.strategy_contributions(scene, sample)
+
+        return jax.vmap(one)(jnp.arange(num_pixels * chunk_spp, dtype=jnp.int32))
+
+    weighted, unweighted = [], []
+    for first in range(0, spp, chunk_spp):
+        value, weight, raster = (np.asarray(x) for x in chunk(scene, jnp.uint32(first)))
+        value = value.reshape(num_pixels, chunk_spp, len(pairs), 3).astype(np.float64)
+        raster = raster.reshape(num_pixels, chunk_spp, len(pairs), 2)
+        weight = weight.reshape(num_pixels, chunk_spp, len(pairs), 1)
+        images = []
+        for contribution in (value * weight, value):
+            out = np.zeros((len(pairs), num_pixels, 3))
+            for n, (_, t) in enumerate(pairs):
+                if t >= 2:
+                    out[n] = contribution[:, :, n].mean(axis=1)
+                    continue
+                for c in range(chunk_spp):
+                    out[n] += splat_image(
+                        BoxFilter(), raster[:, c, n], contribution[:, c, n], (width, height)
+                    )[0]
+                out[n] /= chunk_spp
+            images.append(out.reshape(len(pairs), height, width, 3))
+        weighted.append(images[0])
+        unweighted.append(images[1])
+    return StrategyImages(pairs, np.stack(weighted), np.stack(unweighted))
