@@ -50,6 +50,24 @@ def _resolution(text: str) -> tuple[int, int]:
     return w, h
 
 
+def _aov_list(text: str) -> tuple[str, ...]:
+    from mcrender.film import AOVS
+
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    for name in names:
+        if name not in AOVS:
+            raise argparse.ArgumentTypeError(f"unknown AOV {name!r}; choose from {', '.join(AOVS)}")
+    return names
+
+
+def _crop(text: str) -> tuple[int, int, int, int]:
+    try:
+        x0, y0, x1, y1 = (int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"crop must look like 16,16,48,40, got {text!r}") from None
+    return x0, y0, x1, y1
+
+
 def _positive(text: str) -> int:
     try:
         value = int(text)
@@ -273,6 +291,19 @@ def build_parser() -> argparse.ArgumentParser:
         "--stderr",
         action="store_true",
         help="also write each pixel's standard error as the EXR layer 'stderr' (stderr.R/G/B)",
+    )
+    r.add_argument(
+        "--aov",
+        type=_aov_list,
+        default=(),
+        help="first-hit values to write beside the image as EXR layers, the inputs denoisers "
+        "take: a comma-separated subset of albedo,normal,depth,position",
+    )
+    r.add_argument(
+        "--crop",
+        type=_crop,
+        default=None,
+        help="X0,Y0,X1,Y1: render only that window of the film (same pixels as the whole)",
     )
     r.add_argument("--exposure", type=float, default=1.0, help="PNG exposure multiplier")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -528,6 +559,7 @@ def _write_images(args, result, metadata) -> list[pathlib.Path]:
     from mcrender import image
 
     layers = {"stderr": result.stderr} if args.stderr else {}
+    layers.update(result.aovs)
     if args.out.suffix.lower() == ".exr":
         return [image.save(args.out, result.image, layers=layers, metadata=metadata)]
     png = image.save(args.out, result.image, args.exposure, metadata=metadata)
@@ -568,13 +600,15 @@ def cmd_render(args) -> int:
             spp=plan["spp"],
             key=jax.random.key(plan["seed"]),
             pixel_filter=plan["pixel_filter"],
+            aovs=args.aov,
+            crop=args.crop,
             progress=not args.quiet,
         )
     except (CommandError, SceneError, ValueError) as error:
         print(f"mcrender: {error}", file=sys.stderr)
         return 2
     total = time.perf_counter() - start
-    width, height = scene.camera.resolution
+    height, width = result.image.shape[:2]
     metadata = {
         "software": "mcrender",
         "scene": scene.source,

@@ -58,7 +58,10 @@ __all__ = [
     "GaussianFilter",
     "Strata",
     "TentFilter",
+    "AOVS",
     "camera_sample",
+    "check_aovs",
+    "first_hit_aovs",
     "film_position",
     "make_filter",
     "splat_image",
@@ -373,3 +376,50 @@ def splat_image_traced(
     image = jnp.zeros((width * height, 3), value.dtype)
     image = image.at[index.reshape(-1)].add(contributions.reshape(-1, 3), mode="drop")
     return image, jnp.sum(dropped)
+
+
+# ----------------------------------------------------------------------------------
+# Arbitrary output values: what denoisers take beside the image
+# ----------------------------------------------------------------------------------
+
+AOVS = {"albedo": 3, "normal": 3, "depth": 1, "position": 3}
+"""The first-hit AOVs `render(..., aovs=...)` can average per pixel, with their channels."""
+
+
+def check_aovs(aovs) -> tuple[str, ...]:
+    """`aovs` as a tuple of known names, or a `ValueError` naming the unknown one."""
+    aovs = tuple(aovs)
+    for name in aovs:
+        if name not in AOVS:
+            raise ValueError(f"`aovs` may hold {', '.join(AOVS)}; got {name!r}.")
+    if len(set(aovs)) != len(aovs):
+        raise ValueError(f"`aovs` names a value twice: {aovs!r}.")
+    return aovs
+
+
+def first_hit_aovs(scene, sample: CameraSample, aovs: tuple[str, ...]) -> Float[Array, " c"]:
+    """The AOVs of a camera ray's first hit, concatenated (0 where the ray escapes).
+
+    - `albedo`: the BSDF's `directional_albedo` towards the camera (RGB; for a mirror its
+      reflectance, for glass its radiance-weighted `F + (1 - F) / η²`);
+    - `normal`: the shading normal, on the camera's side for two-sided materials;
+    - `depth`: the distance along the ray;
+    - `position`: the hit point.
+    """
+    from mcrender.frame import to_local
+
+    si = scene.intersect(sample.origin, sample.direction, sample.time)
+    n = scene.shading_frame_normal(si)
+    wo = to_local(si.wo, n)
+    parts = []
+    for name in aovs:
+        if name == "albedo":
+            value = scene.materials.dispatch(si.material_id, lambda b: b.directional_albedo(wo))
+        elif name == "normal":
+            value = n
+        elif name == "depth":
+            value = si.t[None]
+        else:
+            value = si.position
+        parts.append(jnp.where(si.hit, value, 0.0))
+    return jnp.concatenate(parts)

@@ -42,11 +42,15 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from mcrender import rng
+from mcrender._typing import Array
 from mcrender.film import (
+    AOVS,
     FILTERS,
     Strata,
     camera_sample,
+    check_aovs,
     film_position,
+    first_hit_aovs,
     make_filter,
     splat_image,
     splat_image_traced,
@@ -105,6 +109,8 @@ class RenderResult(eqx.Module):
     - `compile_seconds`: time spent tracing and compiling the chunk function.
     - `dropped_splats`: splats dropped because they were not finite or lay beyond the
       filter's reach of every pixel (0 for camera integrators).
+    - `aovs`: the first-hit AOVs asked for (`render(..., aovs=...)`), each `(H, W, c)`:
+      the per-pixel mean over the camera samples.
     """
 
     image: np.ndarray
@@ -114,6 +120,7 @@ class RenderResult(eqx.Module):
     seconds: float
     compile_seconds: float
     dropped_splats: int = 0
+    aovs: dict = eqx.field(default_factory=dict)
 
     @property
     def stderr(self) -> np.ndarray:
@@ -122,14 +129,15 @@ class RenderResult(eqx.Module):
 
 
 def _chunk_values(
-    scene, integrator, key, pixels, first_sample, chunk: int, strata, filt, *, traced=False
-) -> Estimate:
+    scene, integrator, key, pixels, first_sample, chunk: int, strata, filt, aovs=(), *, traced=False
+) -> tuple[Estimate, Array | None]:
     """The estimates of samples `first_sample + [0, chunk)` of every pixel in `pixels`.
 
     Sample `j = p · chunk + s` is sample `first_sample + s` of the `p`-th pixel. A
     concrete render lets the integrator schedule its samples (`sample_values`); a traced
     one (differentiated) vmaps its per-sample `estimate`. Returns the values as
-    `(pixels, chunk, 3)` and the splats as `(pixels, chunk, m, ...)` (or `None`).
+    `(pixels, chunk, 3)` and the splats as `(pixels, chunk, m, ...)` (or `None`), and the
+    first-hit AOVs `(pixels, chunk, c)` of the camera samples (or `None`).
     """
 
     def sample_of(j):
@@ -140,10 +148,19 @@ def _chunk_values(
     schedule = AbstractIntegrator.sample_values if traced else type(integrator).sample_values
     values, splats = schedule(integrator, scene, sample_of, num_samples)
     by_pixel = lambda x: x.reshape(pixels.shape[0], chunk, *x.shape[1:])  # noqa: E731
-    return Estimate(by_pixel(values), None if splats is None else jax.tree.map(by_pixel, splats))
+    estimate = Estimate(
+        by_pixel(values), None if splats is None else jax.tree.map(by_pixel, splats)
+    )
+    if not aovs:
+        return estimate, None
+    j = jnp.arange(num_samples, dtype=jnp.int32)
+    aov = jax.vmap(lambda i: first_hit_aovs(scene, sample_of(i), aovs))(j)
+    return estimate, by_pixel(aov)
 
 
-def _sharded_chunk_values(mesh, scene, integrator, key, pixels, first_sample, chunk, strata, filt):
+def _sharded_chunk_values(
+    mesh, scene, integrator, key, pixels, first_sample, chunk, strata, filt, aovs
+):
     """`_chunk_values` with each device evaluating its own pixels, independently.
 
     `shard_map` runs the per-device program as written (no cross-device traffic until
@@ -152,7 +169,7 @@ def _sharded_chunk_values(mesh, scene, integrator, key, pixels, first_sample, ch
     """
 
     def local(shard):
-        return _chunk_values(scene, integrator, key, shard, first_sample, chunk, strata, filt)
+        return _chunk_values(scene, integrator, key, shard, first_sample, chunk, strata, filt, aovs)
 
     spec = PartitionSpec("pixels")
     return jax.shard_map(local, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)(pixels)
@@ -162,23 +179,26 @@ _render_chunk = eqx.filter_jit(_sharded_chunk_values)
 
 
 class _Accumulator:
-    """Per-pixel float64 sums `Σ L` and `Σ L²`, added in sample order on the host.
+    """Per-pixel float64 sums `Σ v` and `Σ v²`, added in sample order on the host.
 
     Adding one sample index at a time, in order, makes the sums independent of
     how samples were grouped into chunks: the image is bitwise the same for any
     `chunk_spp`. (A per-chunk mean merged with Chan's formula is exact only up
-    to rounding, which differs between chunkings.)
+    to rounding, which differs between chunkings.) `slots` are the full-image indices of
+    the pixels rendered (all of them, or a crop window's).
     """
 
-    def __init__(self, num_pixels: int):
+    def __init__(self, slots: np.ndarray, resolution, pixel_filter, aov_channels: int = 0):
+        self.slots, self.resolution, self.pixel_filter = slots, resolution, pixel_filter
         self.count = 0
-        self.sum = np.zeros((num_pixels, 3))
-        self.sum_sq = np.zeros((num_pixels, 3))
-        self.nonfinite = np.zeros(num_pixels, np.int64)
+        self.sum = np.zeros((slots.size, 3))
+        self.sum_sq = np.zeros((slots.size, 3))
+        self.aov_sum = np.zeros((slots.size, aov_channels))
+        self.nonfinite = np.zeros(slots.size, np.int64)
         self.dropped_splats = 0
 
-    def add(self, values: np.ndarray, splats=None, pixel_filter=None, resolution=None) -> None:
-        """Add a chunk: values `(pixels, chunk, 3)` and splats `(pixels, chunk, m, ...)`.
+    def add(self, values: np.ndarray, splats=None, aovs=None) -> None:
+        """Add a chunk: values `(pixels, chunk, 3)`, splats `(pixels, chunk, m, ...)`, AOVs.
 
         Sample `s`'s value of every pixel is its camera-sample value plus the splat image
         of batch `s` (`mcrender.film.splat_image`).
@@ -189,14 +209,18 @@ class _Accumulator:
         for s in range(values.shape[1]):
             value = values[:, s]
             if splats is not None:
-                position = splats.position[:, s].reshape(-1, 2)
                 image, dropped = splat_image(
-                    pixel_filter, position, splats.value[:, s].reshape(-1, 3), resolution
+                    self.pixel_filter,
+                    splats.position[:, s].reshape(-1, 2),
+                    splats.value[:, s].reshape(-1, 3),
+                    self.resolution,
                 )
-                value = value + image
+                value = value + image[self.slots]
                 self.dropped_splats += dropped
             self.sum += value
             self.sum_sq += value**2
+            if aovs is not None:
+                self.aov_sum += aovs[:, s]
         self.count += values.shape[1]
 
     def mean(self) -> np.ndarray:
@@ -235,11 +259,11 @@ def use_cpu_cores(count: int | None = None) -> int:
     return jax.device_count("cpu")
 
 
-def _pixel_layout(num_pixels: int):
-    """The pixel indices padded to a multiple of the device count, sharded over devices."""
+def _pixel_layout(slots: np.ndarray):
+    """The pixel indices `slots` padded to a multiple of the device count, sharded."""
     devices = jax.devices()
-    padded = -(-num_pixels // len(devices)) * len(devices)
-    pixels = np.minimum(np.arange(padded), num_pixels - 1).astype(np.uint32)
+    padded = -(-slots.size // len(devices)) * len(devices)
+    pixels = slots[np.minimum(np.arange(padded), slots.size - 1)].astype(np.uint32)
     mesh = Mesh(np.asarray(devices), ("pixels",))
     sharding = NamedSharding(mesh, PartitionSpec("pixels"))
     # From a callback, so that under jax.distributed every process supplies its own shards.
@@ -255,7 +279,7 @@ def _to_host(values: jax.Array) -> np.ndarray:
     return np.asarray(multihost_utils.process_allgather(values, tiled=True))
 
 
-def _check(scene, integrator, spp, chunk_spp, pixel_filter):
+def _check(scene, integrator, spp, chunk_spp, pixel_filter, aovs, crop):
     if not isinstance(integrator, AbstractIntegrator):
         raise TypeError(
             f"`integrator` must be an mcrender integrator (an AbstractIntegrator), "
@@ -268,6 +292,43 @@ def _check(scene, integrator, spp, chunk_spp, pixel_filter):
     make_filter(pixel_filter)  # a clear error for an unknown filter
     if hasattr(scene, "validate_for_rendering"):
         scene.validate_for_rendering()
+    _slots(scene.camera.resolution, crop, integrator)
+    return check_aovs(aovs)
+
+
+def _crop_window(crop, resolution) -> tuple[int, int, int, int]:
+    """`(x0, y0, x1, y1)` as ints within the film (half-open), or `ValueError`."""
+    width, height = resolution
+    try:
+        x0, y0, x1, y1 = (int(c) for c in crop)
+    except (TypeError, ValueError):
+        raise ValueError(f"`crop` must be (x0, y0, x1, y1) in pixels, got {crop!r}.") from None
+    if not (0 <= x0 < x1 <= width and 0 <= y0 < y1 <= height):
+        raise ValueError(
+            f"`crop` {crop!r} must satisfy 0 <= x0 < x1 <= {width} and 0 <= y0 < y1 <= "
+            f"{height} (the film is {width}x{height})."
+        )
+    return x0, y0, x1, y1
+
+
+def _slots(resolution, crop, integrator) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
+    """`(slots, shown, (w, h))`: the pixels to evaluate, which of them form the image, its size.
+
+    Without a crop window every pixel is both. With one, a camera integrator evaluates
+    the window's pixels only (the same pixels and random numbers as the whole image);
+    an integrator that splats evaluates every pixel slot, since every light path may
+    land in the window, and the image is the window of the whole.
+    """
+    width, height = resolution
+    every = np.arange(width * height)
+    if crop is None:
+        return every, every, (width, height)
+    x0, y0, x1, y1 = _crop_window(crop, resolution)
+    xs, ys = np.meshgrid(np.arange(x0, x1), np.arange(y0, y1))
+    window = (ys * width + xs).reshape(-1)
+    if integrator.num_splats > 0:
+        return every, window, (x1 - x0, y1 - y0)
+    return window, np.arange(window.size), (x1 - x0, y1 - y0)
 
 
 def _default_chunk_spp(integrator, spp: int, max_rays_per_chunk: int, num_pixels: int) -> int:
@@ -275,6 +336,16 @@ def _default_chunk_spp(integrator, spp: int, max_rays_per_chunk: int, num_pixels
     than 8 splats (their buffers are what bounds a chunk's memory then)."""
     samples = max_rays_per_chunk * 8 // max(8, integrator.num_splats)
     return max(1, min(spp, samples // num_pixels))
+
+
+def _aov_images(aov_mean: np.ndarray, aovs, shape) -> dict:
+    """The AOV channels `(pixels, c)` split into named `(h, w, c_name)` images."""
+    out, first = {}, 0
+    for name in aovs:
+        c = AOVS[name]
+        out[name] = aov_mean[:, first : first + c].reshape(*shape, c).astype(np.float32)
+        first += c
+    return out
 
 
 def render_progressive(
@@ -286,25 +357,27 @@ def render_progressive(
     chunk_spp: int | None = None,
     max_rays_per_chunk: int = 1 << 18,
     pixel_filter: str = "box",
+    aovs=(),
+    crop=None,
 ) -> Iterator[RenderResult]:
     """Render, yielding the image accumulated so far after every chunk of samples.
 
     Arguments as for `render`. The last result yielded is the final image.
     """
-    _check(scene, integrator, spp, chunk_spp, pixel_filter)
-    width, height = scene.camera.resolution
-    num_pixels = width * height
+    aovs = _check(scene, integrator, spp, chunk_spp, pixel_filter, aovs, crop)
+    resolution = scene.camera.resolution
+    slots, shown, (width, height) = _slots(resolution, crop, integrator)
     if chunk_spp is None:
-        chunk_spp = _default_chunk_spp(integrator, spp, max_rays_per_chunk, num_pixels)
-    pixels = _pixel_layout(num_pixels)
-    acc = _Accumulator(num_pixels)
+        chunk_spp = _default_chunk_spp(integrator, spp, max_rays_per_chunk, slots.size)
+    pixels = _pixel_layout(slots)
     strata = Strata.for_spp(spp)
     filt = make_filter(pixel_filter)
+    acc = _Accumulator(slots, resolution, filt, sum(AOVS[a] for a in aovs))
     compile_seconds = seconds = 0.0
     for first in range(0, spp, chunk_spp):
         chunk = min(chunk_spp, spp - first)
         start, compiled_before = time.perf_counter(), _compile_seconds[0]
-        values = _render_chunk(
+        out = _render_chunk(
             pixels.sharding.mesh,
             scene,
             integrator,
@@ -314,20 +387,23 @@ def render_progressive(
             chunk,
             strata,
             filt,
+            aovs,
         )
-        values, splats = jax.tree.map(lambda x: _to_host(x)[:num_pixels], values)
+        (values, splats), aov = jax.tree.map(lambda x: _to_host(x)[: slots.size], out)
         compiling = _compile_seconds[0] - compiled_before  # JAX's own compile-time events
         compile_seconds += compiling
-        acc.add(values, splats, filt, (width, height))
+        acc.add(values, splats, aov)
         seconds += time.perf_counter() - start - compiling
+        image_shape = (height, width)
         yield RenderResult(
-            image=acc.mean().reshape(height, width, 3).astype(np.float32),
-            variance=acc.variance().reshape(height, width, 3).astype(np.float32),
-            nonfinite=acc.nonfinite.reshape(height, width).copy(),
+            image=acc.mean()[shown].reshape(*image_shape, 3).astype(np.float32),
+            variance=acc.variance()[shown].reshape(*image_shape, 3).astype(np.float32),
+            nonfinite=acc.nonfinite[shown].reshape(image_shape).copy(),
             spp=acc.count,
             seconds=seconds,
             compile_seconds=compile_seconds,
             dropped_splats=acc.dropped_splats,
+            aovs=_aov_images(acc.aov_sum[shown] / acc.count, aovs, image_shape),
         )
 
 
@@ -340,6 +416,8 @@ def render(
     chunk_spp: int | None = None,
     max_rays_per_chunk: int = 1 << 18,
     pixel_filter: str = "box",
+    aovs=(),
+    crop=None,
     progress: bool = False,
     callback: Callable[[RenderResult], None] | None = None,
 ) -> RenderResult:
@@ -348,19 +426,26 @@ def render(
     **Arguments:**
 
     - `scene`: a `mcrender.scene.Scene` (its camera fixes the resolution).
-    - `integrator`: e.g. `PathTracer(...)`, `AmbientOcclusion(...)`.
+    - `integrator`: e.g. `PathTracer(...)`, `LightTracer(...)`, `AmbientOcclusion(...)`.
     - `spp`: samples per pixel.
     - `key`: a `jax.random` key; the same key gives the bitwise-same image.
     - `chunk_spp`: samples per pixel in one compiled chunk (default: as many as
       fit `max_rays_per_chunk` camera rays). The image does not depend on it.
     - `pixel_filter`: "box" (uniform over the pixel), "tent" (radius one pixel),
       "gaussian" (truncated, σ = 1/2, radius 3/2 pixels) or an `AbstractFilter`.
+    - `aovs`: first-hit values to average per pixel beside the image, the inputs
+      denoisers take: any of `"albedo"`, `"normal"`, `"depth"`, `"position"`
+      (`mcrender.film.first_hit_aovs`); they come back in `RenderResult.aovs`.
+    - `crop`: `(x0, y0, x1, y1)`: render only that window of the film (pixels
+      `x0 <= x < x1`, `y0 <= y < y1`), with the same pixels and random numbers as the
+      whole image. An integrator that splats still traces every light path (any of them
+      may land in the window), so for it a crop saves nothing.
     - `progress`: print a progress bar (samples per second, time left) on stderr.
     - `callback`: called with the `RenderResult` so far after every chunk.
 
     **Returns:**
 
-    A `RenderResult` (image, per-pixel variance, non-finite counts, timings).
+    A `RenderResult` (image, per-pixel variance, non-finite counts, timings, AOVs).
 
     **Differentiable.** Called with a traced scene or key (inside `jax.grad`,
     `jax.jvp`, `jax.jit`, ...), `render` runs as one traceable function and returns a
@@ -375,18 +460,22 @@ def render(
     image with every path's geometry held fixed, which is exact for parameters that do
     not move geometry (materials, emission). Memory: reverse mode keeps one chunk of
     `chunk_spp` samples per pixel at a time (`PathTracer(adjoint="replay")` also makes
-    it independent of the path depth).
+    it independent of the path depth). Traced renders run on every device too, each
+    evaluating its own pixels (`use_cpu_cores` speeds gradients up as it does images);
+    their image is bitwise the same on any number of devices, their gradient the same up
+    to the rounding of the sum over devices.
     """
     if _is_traced(scene, integrator, key):
-        _check(scene, integrator, spp, chunk_spp, pixel_filter)
-        width, height = scene.camera.resolution
+        aovs = _check(scene, integrator, spp, chunk_spp, pixel_filter, aovs, crop)
+        slots, shown, shape = _slots(scene.camera.resolution, crop, integrator)
         if chunk_spp is None:
-            chunk_spp = _default_chunk_spp(integrator, spp, max_rays_per_chunk, width * height)
+            chunk_spp = _default_chunk_spp(integrator, spp, max_rays_per_chunk, slots.size)
         filt = make_filter(pixel_filter)
-        return _render_traced(scene, integrator, spp, key, min(chunk_spp, spp), filt)
+        return _render_traced(
+            scene, integrator, spp, key, min(chunk_spp, spp), filt, aovs, (slots, shown, shape)
+        )
     rng.seed_words(key)  # a clear error for a bad key before any tracing
     result = None
-    width, height = scene.camera.resolution
     for result in render_progressive(
         scene,
         integrator,
@@ -395,17 +484,20 @@ def render(
         chunk_spp=chunk_spp,
         max_rays_per_chunk=max_rays_per_chunk,
         pixel_filter=pixel_filter,
+        aovs=aovs,
+        crop=crop,
     ):
         if progress:
-            _print_progress(result, spp, width * height)
+            _print_progress(result, spp, result.image.shape[0] * result.image.shape[1])
         if callback is not None:
             callback(result)
     if progress:
         print(file=sys.stderr)
     bad = int(result.nonfinite.sum())
     if bad:
+        samples = spp * result.image.shape[0] * result.image.shape[1]
         warnings.warn(
-            f"{bad} of {spp * width * height} samples were not finite (NaN or inf) and were "
+            f"{bad} of {samples} samples were not finite (NaN or inf) and were "
             f"counted as 0; `RenderResult.nonfinite` shows where.",
             RuntimeWarning,
             stacklevel=2,
@@ -425,61 +517,90 @@ def _is_traced(*trees) -> bool:
     return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(trees))
 
 
-def _render_traced(scene, integrator, spp: int, key, chunk_spp: int, filt: str) -> RenderResult:
+def _render_traced(
+    scene, integrator, spp: int, key, chunk_spp: int, filt, aovs, layout
+) -> RenderResult:
     r"""`render` as one traceable function: differentiable, jittable, no host work.
 
-    The same estimate `I_p = (1/N) Σ_s L(r_{p,s})` as the host loop, with float32 sums
-    (equal up to summation rounding). Chunks of `chunk_spp` samples run in a `lax.scan`
-    whose body is `jax.checkpoint`-ed, so reverse mode keeps one chunk's intermediate
-    values at a time (it recomputes each chunk's forward pass during the backward
-    pass). Samples past `spp` in the last chunk are masked out; non-finite samples
-    count 0 and are counted in `nonfinite` (no warning can be raised under a trace).
+    The same estimate `I_q = (1/N) Σ_s v_{s,q}` as the host loop, with float32 sums
+    (equal up to summation rounding). Each device evaluates its own pixel slots
+    (`shard_map`), as concrete renders do; a chunk's splat images, made by every device's
+    light paths, are summed over the devices (`psum`) before each device adds its pixels'
+    rows. Chunks of `chunk_spp` samples run in a `lax.scan` whose body is
+    `jax.checkpoint`-ed, so reverse mode keeps one chunk's intermediate values at a time
+    (it recomputes each chunk's forward pass during the backward pass). Samples past
+    `spp` in the last chunk are masked out; non-finite samples count 0 and are counted
+    in `nonfinite` (no warning can be raised under a trace).
     """
-    width, height = scene.camera.resolution
-    num_pixels = width * height
-    pixels = jnp.arange(num_pixels, dtype=jnp.uint32)
+    slots, shown, (width, height) = layout
+    resolution = scene.camera.resolution
     strata = Strata.for_spp(spp)
     offsets = jnp.arange(0, spp, chunk_spp, dtype=jnp.uint32)
+    devices = jax.devices()
+    padded = -(-slots.size // len(devices)) * len(devices)
+    index = np.minimum(np.arange(padded), slots.size - 1)
+    pixels = jnp.asarray(slots[index], jnp.uint32)
+    live = jnp.asarray(np.arange(padded) < slots.size)
+    aov_channels = sum(AOVS[a] for a in aovs)
+    mesh = Mesh(np.asarray(devices), ("pixels",))
 
-    def add_chunk(sums, first):
-        values, splats = _chunk_values(
-            scene, integrator, key, pixels, first, chunk_spp, strata, filt, traced=True
-        )
-        if splats is not None:  # each sample index's splat image, (pixels, chunk, 3)
-            images, _ = jax.vmap(
-                lambda p, v: splat_image_traced(
-                    filt, p.reshape(-1, 2), v.reshape(-1, 3), (width, height)
-                ),
-                in_axes=1,
-                out_axes=(1, 0),
-            )(splats.position, splats.value)
-            values = values + images
-        in_range = ((first + jnp.arange(chunk_spp, dtype=jnp.uint32)) < spp)[None, :]
-        finite = jnp.all(jnp.isfinite(values), axis=-1)
-        values = jnp.where((finite & in_range)[..., None], values, 0.0)
-        total, total_sq, bad = sums
-        return (
-            total + jnp.sum(values, axis=1),
-            total_sq + jnp.sum(values * values, axis=1),
-            bad + jnp.sum(~finite & in_range, axis=1),
-        ), None
+    def local(pixels, live):
+        def add_chunk(sums, first):
+            (values, splats), aov = _chunk_values(
+                scene, integrator, key, pixels, first, chunk_spp, strata, filt, aovs, traced=True
+            )
+            if splats is not None:  # each sample index's splat image, (pixels, chunk, 3)
+                value = jnp.where(live[:, None, None, None], splats.value, 0.0)
 
-    zeros = jnp.zeros((num_pixels, 3), jnp.float32)
-    sums = (zeros, zeros, jnp.zeros(num_pixels, jnp.int32))
-    if offsets.shape[0] == 1:
-        sums, _ = add_chunk(sums, offsets[0])
-    else:
-        sums, _ = jax.lax.scan(jax.checkpoint(add_chunk), sums, offsets)
-    total, total_sq, bad = sums
+                def image(p, v):
+                    return splat_image_traced(filt, p.reshape(-1, 2), v.reshape(-1, 3), resolution)
+
+                images, _ = jax.vmap(image, in_axes=1, out_axes=(1, 0))(splats.position, value)
+                images = jax.lax.psum(images, "pixels")  # every device's light paths
+                values = values + images[pixels.astype(jnp.int32)]
+            in_range = ((first + jnp.arange(chunk_spp, dtype=jnp.uint32)) < spp)[None, :]
+            finite = jnp.all(jnp.isfinite(values), axis=-1)
+            values = jnp.where((finite & in_range)[..., None], values, 0.0)
+            total, total_sq, bad, aov_total = sums
+            if aov is not None:
+                aov_total = aov_total + jnp.sum(jnp.where(in_range[..., None], aov, 0.0), axis=1)
+            return (
+                total + jnp.sum(values, axis=1),
+                total_sq + jnp.sum(values * values, axis=1),
+                bad + jnp.sum(~finite & in_range, axis=1),
+                aov_total,
+            ), None
+
+        n = pixels.shape[0]
+        zeros = jnp.zeros((n, 3), jnp.float32)
+        sums = (zeros, zeros, jnp.zeros(n, jnp.int32), jnp.zeros((n, aov_channels), jnp.float32))
+        if offsets.shape[0] == 1:
+            sums, _ = add_chunk(sums, offsets[0])
+        else:
+            sums, _ = jax.lax.scan(jax.checkpoint(add_chunk), sums, offsets)
+        return sums
+
+    spec = PartitionSpec("pixels")
+    sums = jax.shard_map(local, mesh=mesh, in_specs=(spec, spec), out_specs=spec, check_vma=False)(
+        pixels, live
+    )
+    total, total_sq, bad, aov_total = (x[: slots.size][shown] for x in sums)
     mean = total / spp
     variance = jnp.maximum(total_sq - spp * mean * mean, 0.0) / max(spp - 1, 1)
+    shape = (height, width)
+    aov_images, first = {}, 0
+    for name in aovs:
+        c = AOVS[name]
+        aov_images[name] = (aov_total[:, first : first + c] / spp).reshape(*shape, c)
+        first += c
     return RenderResult(
-        image=mean.reshape(height, width, 3),
-        variance=variance.reshape(height, width, 3),
-        nonfinite=bad.reshape(height, width),
+        image=mean.reshape(*shape, 3),
+        variance=variance.reshape(*shape, 3),
+        nonfinite=bad.reshape(shape),
         spp=spp,
         seconds=0.0,
         compile_seconds=0.0,
+        aovs=aov_images,
     )
 
 

@@ -41,22 +41,25 @@ def test_bad_arguments_are_refused_with_a_message(capsys, tmp_path):
 
 def test_tiny_render_writes_png_and_exr_with_a_mitsuba_files_settings(tmp_path, capsys):
     """The Cornell box file renders at its own resolution ($res = 8, set with -D) and
-    filter, spp from the command line; the EXR beside the PNG carries the metadata and
-    the standard error layer."""
+    filter, spp from the command line, in a crop window; the EXR beside the PNG carries
+    the metadata, the standard error layer and the AOVs asked for."""
     out = tmp_path / "ao.png"
     argv = ["render", str(DATA / "cornell_box.xml"), "-D", "res=8", "--spp", "2"]
+    argv += ["--aov", "albedo,depth", "--crop", "1,2,7,8"]
     code = cli.main([*argv, "--integrator", "ao", "--quiet", "--stderr", "--out", str(out)])
     assert code == 0, capsys.readouterr().err
     layers, metadata = image.read_exr_layers(tmp_path / "ao.exr")
     exr = layers[""]
-    assert exr.shape == (8, 8, 3) and np.all(np.isfinite(exr))
+    assert exr.shape == (6, 6, 3) and np.all(np.isfinite(exr))
     assert np.all((exr >= 0) & (exr <= 1)) and exr.max() > 0  # cosine AO lies in [0, 1]
-    assert layers["stderr"].shape == (8, 8, 3) and np.all(layers["stderr"] >= 0)
+    assert layers["stderr"].shape == (6, 6, 3) and np.all(layers["stderr"] >= 0)
+    assert layers["albedo"].shape == (6, 6, 3) and layers["depth"].shape[:2] == (6, 6)
+    assert np.all(layers["depth"] > 0) and np.all((layers["albedo"] >= 0) & (layers["albedo"] <= 1))
     assert metadata["spp"] == "2" and metadata["seed"] == "0"
     assert metadata["pixel_filter"] == "box" and "AmbientOcclusion" in metadata["integrator"]
     assert "cornell_box.xml" in metadata["scene"] and float(metadata["render_seconds"]) >= 0
     assert out.stat().st_size > 0
-    assert "8x8, 2 spp, ao" in capsys.readouterr().out
+    assert "6x6, 2 spp, ao" in capsys.readouterr().out
 
 
 def test_experiment_list_names_the_studies(capsys):

@@ -157,23 +157,99 @@ _TWO_DEVICES = textwrap.dedent(
     """
     import sys, equinox as eqx, jax, jax.numpy as jnp, numpy as np
     sys.path.insert(0, {tests!r})
-    from test_render import _EyeLight
+    from test_render import _EyeLight, _traced_image_and_gradient
     from mcrender import scenes
     from mcrender.render import render, use_cpu_cores
     assert use_cpu_cores(2) == 2 and len(jax.devices()) == 2, jax.devices()
     scene = scenes.cornell_box()
     scene = eqx.tree_at(lambda s: s.camera, scene, scene.camera.with_resolution(16, 12))
-    np.save({out!r}, render(scene, _EyeLight(), spp=9, key=jax.random.key(3)).image)
+    image, gradient = _traced_image_and_gradient(scene)
+    np.savez({out!r}, image=render(scene, _EyeLight(), spp=9, key=jax.random.key(3)).image,
+             traced=image, gradient=gradient)
     """
 )
 
 
+def _traced_image_and_gradient(scene):
+    """A differentiated render (the path tracer, depth 2): its image, and the gradient of
+    the image's mean with respect to the red wall's albedo."""
+    from mcrender.integrators import PathTracer
+
+    red = scene.materials.names.index("left_wall")
+
+    def mean(albedo):
+        s = eqx.tree_at(lambda s: s.materials.bsdfs[red].albedo, scene, albedo)
+        image = render(s, PathTracer(max_depth=2), spp=4, key=jax.random.key(5)).image
+        return jnp.mean(image), image
+
+    (_, image), gradient = jax.jit(jax.value_and_grad(mean, has_aux=True))(
+        scene.materials.bsdfs[red].albedo
+    )
+    return np.asarray(image), np.asarray(gradient)
+
+
 def test_bitwise_identical_on_two_devices(box, tmp_path):
-    out = tmp_path / "two.npy"
+    # Concrete renders are bitwise the same on two devices; differentiated ones too for the
+    # image, and for the gradient up to the rounding of the sum over the devices' pixels
+    # (each device's cotangent is reduced on its own, then the two are added).
+    out = tmp_path / "two.npz"
     script = _TWO_DEVICES.format(tests=os.path.dirname(__file__), out=str(out))
-    subprocess.run([sys.executable, "-c", script], check=True, timeout=300)
+    subprocess.run([sys.executable, "-c", script], check=True, timeout=600)
+    two = np.load(out)
     one = render(box, _EyeLight(), spp=9, key=jax.random.key(3)).image
-    np.testing.assert_array_equal(np.load(out), one)
+    np.testing.assert_array_equal(two["image"], one)
+    image, gradient = _traced_image_and_gradient(box)
+    np.testing.assert_array_equal(two["traced"], image)
+    np.testing.assert_allclose(two["gradient"], gradient, rtol=1e-5)
+    assert np.all(np.abs(gradient) > 0)
+
+
+def test_aovs_are_first_hit_averages(box):
+    result = render(
+        box,
+        _EyeLight(),
+        spp=4,
+        key=jax.random.key(6),
+        aovs=("albedo", "normal", "depth", "position"),
+    )
+    aovs = result.aovs
+    assert {k: v.shape[-1] for k, v in aovs.items()} == {
+        "albedo": 3,
+        "normal": 3,
+        "depth": 1,
+        "position": 3,
+    }
+    # Inside the box's view every pixel sees a wall, whose albedo is one of the Cornell
+    # reflectances (mixed at edges); the 4:3 film's corners see past the box: all zero.
+    depth = aovs["depth"][..., 0]
+    seen = depth > 0
+    assert 0.5 < seen.mean() < 1.0 and np.all((depth[seen] > 0.4) & (depth[seen] < 2.0))
+    assert np.all(aovs["albedo"][depth == 0] == 0) and np.all(aovs["normal"][depth == 0] == 0)
+    norms = np.linalg.norm(aovs["normal"], axis=-1)
+    assert np.all(norms <= 1.0 + 1e-5) and np.median(norms[seen]) > 0.999
+    red = np.asarray(scenes.CORNELL_REFLECTANCE["red"], np.float32)
+    assert np.any(np.all(np.abs(aovs["albedo"] - red) < 1e-6, axis=-1))
+    # The position lies at the depth from the eye: |mean p - eye| = mean |p - eye| up to
+    # the curvature of the distance over a pixel's footprint (below 1e-3 relative).
+    eye = np.asarray(box.camera.eye)
+    distance = np.linalg.norm(aovs["position"] - eye, axis=-1)
+    assert np.median(np.abs(distance / np.where(seen, depth, 1.0) - 1.0)[seen]) < 1e-3
+    with pytest.raises(ValueError, match="aovs"):
+        render(box, _EyeLight(), spp=1, key=jax.random.key(0), aovs=("roughness",))
+
+
+def test_crop_window_renders_the_same_pixels():
+    from mcrender.integrators import LightTracer
+
+    scene = scenes.cornell_box((12, 10))
+    for integrator in (_Uniform(), LightTracer(max_depth=2)):
+        whole = render(scene, integrator, spp=4, key=jax.random.key(7))
+        window = render(scene, integrator, spp=4, key=jax.random.key(7), crop=(3, 2, 10, 7))
+        assert window.image.shape == (5, 7, 3)
+        np.testing.assert_array_equal(window.image, whole.image[2:7, 3:10])
+        np.testing.assert_array_equal(window.variance, whole.variance[2:7, 3:10])
+    with pytest.raises(ValueError, match="crop"):
+        render(scene, _Uniform(), spp=1, key=jax.random.key(0), crop=(5, 5, 5, 8))
 
 
 def test_use_cpu_cores_after_jax_started_warns_and_keeps_the_count():
