@@ -1,7 +1,7 @@
 """The `mcrender` command line: render a scene, or run the experiments.
 
     mcrender render [SCENE | cornell-box] [-D NAME=VALUE]
-                    [--integrator path|light|ao|direct|radiosity]
+                    [--integrator path|light|bdpt|ao|direct|radiosity]
                     [--spp N] [--resolution WxH] [--max-depth D|inf] [--roulette] [--filter F]
                     [--camera auto|file] [--view DIR] [--look-from P] [--look-at P] [--fov DEG]
                     [--sky RADIANCE] [--headlight [BRIGHTNESS]] [--seed S] [--out FILE] [--stderr]
@@ -22,7 +22,7 @@ import time
 import warnings
 
 BUILTIN_SCENES = ("cornell-box", "cornell-spheres", "caustic", "ao-scene", "large-mesh")
-INTEGRATORS = ("path", "light", "ao", "direct", "radiosity")
+INTEGRATORS = ("path", "light", "bdpt", "ao", "direct", "radiosity")
 EXPERIMENTS_DIR = pathlib.Path(__file__).resolve().parent.parent / "experiments"
 VIEWS = {
     "front": (0.0, 0.0, 1.0),
@@ -515,6 +515,18 @@ def _integrator(args, scene, plan):
         from mcrender.integrators.light import LightTracer
 
         return LightTracer(
+            max_depth=plan["max_depth"],
+            rr="throughput" if plan["roulette"] else None,
+            rr_depth=plan["rr_depth"],
+        )
+    if args.integrator == "bdpt":
+        from mcrender.integrators.bdpt import BidirectionalPathTracer
+
+        if plan["max_depth"] is None:
+            raise CommandError(
+                "bdpt needs a finite --max-depth (its strategies grow as the depth squared)."
+            )
+        return BidirectionalPathTracer(
             max_depth=plan["max_depth"],
             rr="throughput" if plan["roulette"] else None,
             rr_depth=plan["rr_depth"],

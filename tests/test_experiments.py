@@ -65,3 +65,25 @@ def test_fit_brdf(tmp_path):
     # The GGX paint is outside both families: no fit is exact, every fit beats no model.
     assert all(0.05 < float(r["relative_rms_error"]) < 1.0 for r in lobes)
     assert set(result) == {"image", "lobes", "summary"}
+
+
+def test_light_tracing(tmp_path):
+    run_experiment("light_tracing", tmp_path)
+    assert (tmp_path / "light_tracing.png").stat().st_size > 10_000
+    rows = {(r["scene"], r["region"]): r for r in read_rows(tmp_path / "light_tracing.csv")}
+    caustic = rows[("caustic", "caustic on the floor")]
+    glass = rows[("caustic", "glass seen directly")]
+    # The experiment's point: light tracing wins on the caustic, path tracing on the glass.
+    assert float(caustic["light_error"]) < float(caustic["path_error"])
+    assert float(glass["path_error"]) < float(glass["light_error"])
+
+
+def test_bdpt(tmp_path):
+    run_experiment("bdpt", tmp_path)
+    for name in ("bdpt.png", "bdpt_pyramid.png"):
+        assert (tmp_path / name).stat().st_size > 10_000
+    rmse = {(r["method"], r["region"]): float(r["rmse"]) for r in read_rows(tmp_path / "bdpt.csv")}
+    # BDPT beats the path tracer on the caustic and the light tracer on the glass.
+    assert rmse[("BDPT", "caustic on the floor")] < rmse[("path tracing", "caustic on the floor")]
+    glass = "glass sphere seen directly"
+    assert rmse[("BDPT", glass)] < rmse[("light tracing", glass)]

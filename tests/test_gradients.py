@@ -43,6 +43,7 @@ from mcrender import bsdf, scenes
 from mcrender.emitters import ConstantSky, PointLights
 from mcrender.integrators import (
     AmbientOcclusion,
+    BidirectionalPathTracer,
     DirectLighting,
     LightTracer,
     PathTracer,
@@ -236,6 +237,24 @@ def test_light_tracer_gradient_matches_finite_differences():
 
     theta = _theta(frozen, LIGHT_PARAMS)
     _fd_check(jax.jit(jax.value_and_grad(loss)), theta, LIGHT_PARAMS, jax.random.key(5))
+
+
+BDPT_PARAMS = ("white", "red", "area_radiance", "point_intensity")
+
+
+def test_bdpt_gradient_matches_finite_differences():
+    """Every strategy of a BDPT render, MIS weights included (their pdfs are detached)."""
+    lights = (PointLights([[0.28, 0.45, 0.28]], [[0.3, 0.25, 0.2]]),)  # BDPT takes no sky
+    frozen = scenes.cornell_box(RESOLUTION, emitters=lights).with_frozen_sampling()
+    weights = _weights()
+
+    def loss(theta, key):
+        integrator = BidirectionalPathTracer(max_depth=3)
+        image = mcrender.render(_with(frozen, theta), integrator, spp=2, key=key).image
+        return jnp.mean(weights * image)
+
+    theta = _theta(frozen, BDPT_PARAMS)
+    _fd_check(jax.jit(jax.value_and_grad(loss)), theta, BDPT_PARAMS, jax.random.key(4))
 
 
 DIRECT_PARAMS = (

@@ -5,12 +5,14 @@
 - `direct`: direct illumination (light, BSDF, cosine sampling and MIS), `mis` the heuristics;
 - `path`: path tracing (implicit, explicit, MIS; maximum depth and Russian roulette);
 - `light`: light tracing (paths from the lights, splatted through the camera);
+- `bdpt`: bidirectional path tracing (every (s, t) connection, MIS-weighted);
 - `wavefront`, `roulette`: what the random walks share (scheduling, Russian roulette);
 - `radiosity`: patches, Monte Carlo form factors, the linear solves.
 """
 
 from mcrender.integrators import (
     ao,
+    bdpt,
     density,
     direct,
     light,
@@ -22,6 +24,7 @@ from mcrender.integrators import (
 )
 from mcrender.integrators.ao import AmbientOcclusion
 from mcrender.integrators.base import AbstractIntegrator, CameraSample, Estimate, Sampler, Splats
+from mcrender.integrators.bdpt import BidirectionalPathTracer
 from mcrender.integrators.direct import DirectLighting
 from mcrender.integrators.light import LightTracer
 from mcrender.integrators.path import PathTracer
@@ -30,6 +33,7 @@ from mcrender.integrators.radiosity import RadiosityIntegrator
 __all__ = [
     "AbstractIntegrator",
     "AmbientOcclusion",
+    "BidirectionalPathTracer",
     "CameraSample",
     "DirectLighting",
     "Estimate",
@@ -39,6 +43,7 @@ __all__ = [
     "Sampler",
     "Splats",
     "ao",
+    "bdpt",
     "density",
     "direct",
     "light",
