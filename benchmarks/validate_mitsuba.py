@@ -1,7 +1,7 @@
 r"""Validate mcrender's path tracer against Mitsuba 3 on the Cornell box, region by region.
 
     python benchmarks/validate_mitsuba.py [--quick] [--out results/] [--seed 0]
-        [--size 64] [--spp 256] [--mitsuba-spp 4096] [--mitsuba-seeds 32] [--xml]
+        [--size 64] [--spp 256] [--mitsuba-spp 4096] [--mitsuba-seeds 32] [--xml] [--light]
 
 Needs Mitsuba 3 (a benchmark dependency, not a package one):
 
@@ -17,6 +17,12 @@ with their unidirectional path tracers, and the images are compared in **linear*
 2. max depth 8, **no roulette** (mcrender `rr_depth=None`; Mitsuba `rr_depth > max_depth`);
 3. max depth 8 **with Russian roulette** in both (each its own rule; both unbiased, so
    the expectations agree although the variances differ).
+
+With `--light`, mcrender's `LightTracer` is compared with Mitsuba's light tracer `ptracer`
+on the Cornell box at depths 1, 2, 3 and 8 (no roulette; the same convention: segments of
+the whole path, the camera connection included). A light tracer's pixels are correlated
+(one light path splats onto several), so both sides are `K = --mitsuba-seeds` independent
+renders and a region's standard error is the spread of its `K` region means over `√K`.
 
 With `--xml`, the comparisons are instead of two Mitsuba scene files written by hand,
 `tests/data/mitsuba/cornell_box.xml` and `glass_mirror_box.xml` (a glass and a mirror
@@ -210,6 +216,78 @@ def xml_comparisons(args, mi) -> tuple[list, list, list]:
     return rows, panels, labels
 
 
+def compare_renders(label, masks, mc_images: np.ndarray, mi_images: np.ndarray) -> list[dict]:
+    """`compare` for renders whose pixels are correlated: region errors from `K` renders.
+
+    `mc_images`, `mi_images`: `(K, H, W, 3)` independent renders of each renderer. A
+    region's mean is the mean of its `K` region means, its standard error their spread.
+    """
+    rows = []
+    for name, mask in masks.items():
+        stats = []
+        for images in (mc_images, mi_images):
+            region = images[:, mask].mean(axis=1)  # (K, 3)
+            stats.append((region.mean(axis=0), region.std(axis=0, ddof=1) / np.sqrt(len(region))))
+        (m1, se1), (m2, se2) = stats
+        se = np.sqrt(se1**2 + se2**2)
+        z = np.where(se > 0, (m1 - m2) / np.where(se > 0, se, 1.0), np.where(m1 == m2, 0, np.inf))
+        for c, channel in enumerate("RGB"):
+            rows.append(
+                dict(
+                    comparison=label,
+                    region=name,
+                    pixels=int(mask.sum()),
+                    channel=channel,
+                    mcrender=float(m1[c]),
+                    mcrender_se=float(se1[c]),
+                    mitsuba=float(m2[c]),
+                    mitsuba_se=float(se2[c]),
+                    z=float(z[c]),
+                    passed=bool(abs(z[c]) < Z_THRESHOLD),
+                )
+            )
+    return rows
+
+
+def light_comparisons(args, mi, scene, masks) -> tuple[list, list, list]:
+    """`--light`: `LightTracer` vs Mitsuba's `ptracer`, depths 1, 2, 3, 8, no roulette."""
+    from mcrender.integrators import LightTracer
+
+    rows, panels, labels = [], [], []
+    k = args.mitsuba_seeds
+    for index, depth in enumerate((1, 2, 3, 8)):
+        label = f"light tracer, depth {depth}"
+        per = max(1, args.spp // k)
+        mc = np.stack(
+            [
+                render(
+                    scene,
+                    LightTracer(max_depth=depth),
+                    spp=per,
+                    key=jax.random.fold_in(jax.random.key(args.seed + index), r),
+                ).image.astype(np.float64)
+                for r in range(k)
+            ]
+        )
+        mi_scene = _mitsuba.to_mitsuba(
+            scene, max_depth=depth, rr_depth=depth + 1, integrator="ptracer", mi=mi
+        )
+        mi_per = max(1, args.mitsuba_spp // k)
+        mi_images = np.stack(
+            [
+                _mitsuba.render(mi_scene, spp=mi_per, seed=1000 * (index + 1) + r, mi=mi)[0]
+                for r in range(k)
+            ]
+        )
+        print(f"{label}: mcrender {k} x {per} spp; Mitsuba ptracer {k} x {mi_per} spp")
+        rows += compare_renders(label, masks, mc, mi_images)
+        m1, v1 = mc.mean(axis=0), mc.var(axis=0, ddof=1) / k
+        m2, v2 = mi_images.mean(axis=0), mi_images.var(axis=0, ddof=1) / k
+        panels.append((label, m1, m2, pixel_z(m1, v1, m2, v2)))
+        labels.append(label)
+    return rows, panels, labels
+
+
 def region_stats(mean, var_of_mean, mask) -> tuple[np.ndarray, np.ndarray]:
     """Region mean and its standard error per channel: `(Σ m_p / n, sqrt(Σ v_p) / n)`."""
     n = mask.sum()
@@ -360,6 +438,11 @@ def parse_args(argv):
         action="store_true",
         help="compare the hand-written Mitsuba files of tests/data/mitsuba instead",
     )
+    parser.add_argument(
+        "--light",
+        action="store_true",
+        help="compare mcrender's LightTracer with Mitsuba's ptracer instead",
+    )
     args = parser.parse_args(argv)
     if args.quick:
         args.size, args.spp, args.mitsuba_spp, args.mitsuba_seeds = 32, 64, 256, 16
@@ -381,6 +464,13 @@ def main(argv=None) -> bool:
         return _report(args, rows, panels, labels, "validate_mitsuba_xml")
     scene = cornell_box((args.size, args.size))
     masks = region_masks(scene)
+    if args.light:
+        print(
+            f"Cornell box {args.size}x{args.size}, light tracing, "
+            f"{jax.devices()[0].device_kind}, Mitsuba {mi.__version__} {_mitsuba.VARIANT}"
+        )
+        rows, panels, labels = light_comparisons(args, mi, scene, masks)
+        return _report(args, rows, panels, labels, "validate_mitsuba_light")
     configs = [(f"depth {d}, no roulette", d, False, args.sweep_spp) for d in (1, 2, 3)]
     configs += [
         ("depth 8, no roulette", 8, False, args.spp),
