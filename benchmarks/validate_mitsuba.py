@@ -229,24 +229,30 @@ def compare_renders(label, masks, mc_images: np.ndarray, mi_images: np.ndarray) 
             region = images[:, mask].mean(axis=1)  # (K, 3)
             stats.append((region.mean(axis=0), region.std(axis=0, ddof=1) / np.sqrt(len(region))))
         (m1, se1), (m2, se2) = stats
-        se = np.sqrt(se1**2 + se2**2)
-        z = np.where(se > 0, (m1 - m2) / np.where(se > 0, se, 1.0), np.where(m1 == m2, 0, np.inf))
-        for c, channel in enumerate("RGB"):
-            rows.append(
-                dict(
-                    comparison=label,
-                    region=name,
-                    pixels=int(mask.sum()),
-                    channel=channel,
-                    mcrender=float(m1[c]),
-                    mcrender_se=float(se1[c]),
-                    mitsuba=float(m2[c]),
-                    mitsuba_se=float(se2[c]),
-                    z=float(z[c]),
-                    passed=bool(abs(z[c]) < Z_THRESHOLD),
-                )
-            )
+        rows += _region_rows(label, name, mask, (m1, se1), (m2, se2))
     return rows
+
+
+def _region_rows(label, name, mask, ours, theirs) -> list[dict]:
+    """One row per channel: both means and standard errors, `z` and whether `|z| < 4`."""
+    (m1, se1), (m2, se2) = ours, theirs
+    se = np.sqrt(se1**2 + se2**2)
+    z = np.where(se > 0, (m1 - m2) / np.where(se > 0, se, 1.0), np.where(m1 == m2, 0, np.inf))
+    return [
+        dict(
+            comparison=label,
+            region=name,
+            pixels=int(mask.sum()),
+            channel=channel,
+            mcrender=float(m1[c]),
+            mcrender_se=float(se1[c]),
+            mitsuba=float(m2[c]),
+            mitsuba_se=float(se2[c]),
+            z=float(z[c]),
+            passed=bool(abs(z[c]) < Z_THRESHOLD),
+        )
+        for c, channel in enumerate("RGB")
+    ]
 
 
 def light_comparisons(args, mi, scene, masks) -> tuple[list, list, list]:
@@ -321,23 +327,7 @@ def compare(label, masks, mc, mi_) -> list[dict]:
     for name, mask in masks.items():
         m1, se1 = region_stats(mc[0], mc[1], mask)
         m2, se2 = region_stats(mi_[0], mi_[1], mask)
-        se = np.sqrt(se1**2 + se2**2)
-        z = np.where(se > 0, (m1 - m2) / np.where(se > 0, se, 1.0), np.where(m1 == m2, 0, np.inf))
-        for c, channel in enumerate("RGB"):
-            rows.append(
-                dict(
-                    comparison=label,
-                    region=name,
-                    pixels=int(mask.sum()),
-                    channel=channel,
-                    mcrender=float(m1[c]),
-                    mcrender_se=float(se1[c]),
-                    mitsuba=float(m2[c]),
-                    mitsuba_se=float(se2[c]),
-                    z=float(z[c]),
-                    passed=bool(abs(z[c]) < Z_THRESHOLD),
-                )
-            )
+        rows += _region_rows(label, name, mask, (m1, se1), (m2, se2))
     return rows
 
 

@@ -3,6 +3,7 @@
 import argparse
 import csv
 import pathlib
+import time
 
 import matplotlib
 
@@ -26,3 +27,22 @@ def write_csv(path: pathlib.Path, rows: list[dict]) -> None:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
+
+
+def equal_time(scene, integrator, key, seconds: float, probe_spp: int = 4):
+    """A render of about `seconds` (spp from a probe render's throughput) and its wall time.
+
+    The probe compiles and measures samples per second; the render then takes a multiple
+    of `probe_spp` samples in chunks of `probe_spp` (the probe's compiled chunk), with
+    another key.
+    """
+    import jax
+
+    from mcrender.render import render
+
+    probe = render(scene, integrator, spp=probe_spp, key=key)
+    rate = probe_spp / max(probe.seconds, 1e-6)
+    spp = max(probe_spp, int(round(rate * seconds / probe_spp)) * probe_spp)
+    start = time.perf_counter()
+    result = render(scene, integrator, spp=spp, key=jax.random.fold_in(key, 1), chunk_spp=probe_spp)
+    return result, time.perf_counter() - start

@@ -25,14 +25,13 @@ writes `bdpt_pyramid.png`, `bdpt.png` (the equal-time images and errors) and `bd
 """
 
 import sys
-import time
 
 import jax
 import matplotlib.pyplot as plt
 import numpy as np
 
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
-from _common import parse_args, write_csv  # noqa: E402
+from _common import equal_time, parse_args, write_csv  # noqa: E402
 
 from mcrender import scenes  # noqa: E402
 from mcrender.image import tonemap  # noqa: E402
@@ -67,16 +66,6 @@ def regions(scene, reference: np.ndarray) -> dict[str, np.ndarray]:
     }
 
 
-def equal_time(scene, integrator, key, seconds: float, probe_spp: int = 4):
-    """A render of about `seconds` (spp from a probe's throughput) and its wall time."""
-    probe = render(scene, integrator, spp=probe_spp, key=key)
-    rate = probe_spp / max(probe.seconds, 1e-6)
-    spp = max(probe_spp, int(rate * seconds) // probe_spp * probe_spp)
-    start = time.perf_counter()
-    result = render(scene, integrator, spp=spp, key=jax.random.fold_in(key, 1), chunk_spp=probe_spp)
-    return result, time.perf_counter() - start
-
-
 def main(argv=None) -> list[dict]:
     args = parse_args(__doc__.splitlines()[0], argv)
     p = QUICK if args.quick else FULL
@@ -90,7 +79,7 @@ def main(argv=None) -> list[dict]:
     plot_pyramid(pyramid, p["depth"], args.out / "bdpt_pyramid.png")
 
     reference = render(
-        scene, bdpt, spp=p["reference_spp"], key=jax.random.fold_in(key, 2), chunk_spp=8
+        scene, bdpt, spp=p["reference_spp"], key=jax.random.fold_in(key, 2), chunk_spp=4
     )
     masks = regions(scene, reference.image)
     methods = {

@@ -29,19 +29,17 @@ standard error of each method, and their ratio).
 """
 
 import sys
-import time
 
 import jax
 import matplotlib.pyplot as plt
 import numpy as np
 
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
-from _common import parse_args, write_csv  # noqa: E402
+from _common import equal_time, parse_args, write_csv  # noqa: E402
 
 from mcrender import scenes  # noqa: E402
 from mcrender.image import tonemap  # noqa: E402
 from mcrender.integrators import LightTracer, PathTracer  # noqa: E402
-from mcrender.render import render  # noqa: E402
 
 DEPTH = 8
 QUICK = dict(cornell=(24, 24), caustic=(32, 24), seconds=1.0, probe_spp=4)
@@ -71,16 +69,6 @@ def caustic_region(scene, reference: np.ndarray) -> np.ndarray:
     floor = (normal_y > 0.99) & np.asarray(si.hit).reshape(height, width)
     luminance = reference.mean(axis=-1)
     return floor & (luminance > 2.0 * np.median(luminance[floor]))
-
-
-def equal_time(scene, integrator, key, seconds: float, probe_spp: int):
-    """A render of about `seconds` (spp from a probe render's throughput) and its time."""
-    probe = render(scene, integrator, spp=probe_spp, key=key)  # compiles; measures
-    rate = probe_spp / max(probe.seconds, 1e-6)
-    spp = max(probe_spp, int(round(rate * seconds / probe_spp)) * probe_spp)
-    start = time.perf_counter()
-    result = render(scene, integrator, spp=spp, key=jax.random.fold_in(key, 1), chunk_spp=probe_spp)
-    return result, time.perf_counter() - start
 
 
 def main(argv=None) -> list[dict]:

@@ -8,14 +8,12 @@ the Šidák-corrected normal quantile, at least 4. Keys are fixed literals.
 """
 
 import math
-import os
-import subprocess
-import sys
 import textwrap
 
 import jax
 import numpy as np
 import pytest
+from helpers import run_on_two_cpu_devices
 from scipy import stats
 
 import mcrender
@@ -247,20 +245,8 @@ def test_bitwise_independent_of_chunking_and_devices(tmp_path, cornell):
     eight = mcrender.render(cornell, integrator, spp=8, key=jax.random.key(9), chunk_spp=8)
     np.testing.assert_array_equal(four.image, eight.image)
     np.testing.assert_array_equal(four.variance, eight.variance)
-    env = dict(
-        os.environ,
-        JAX_PLATFORMS="cpu",
-        XLA_FLAGS="--xla_force_host_platform_device_count=2 --xla_cpu_multi_thread_eigen=false",
-    )
     path = tmp_path / "two.npy"
-    done = subprocess.run(
-        [sys.executable, "-c", _TWO_DEVICES.format(size=SIZE), str(path)],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
-    assert done.returncode == 0, done.stderr[-3000:]
+    run_on_two_cpu_devices(_TWO_DEVICES.format(size=SIZE), str(path))
     image, variance = np.load(path)
     np.testing.assert_array_equal(image, four.image)
     np.testing.assert_array_equal(variance, four.variance)

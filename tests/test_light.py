@@ -11,14 +11,12 @@ fixed literals, so a run is deterministic.
 """
 
 import math
-import os
-import subprocess
-import sys
 import textwrap
 
 import jax
 import numpy as np
 import pytest
+from helpers import run_on_two_cpu_devices
 from scipy import stats
 
 import mcrender
@@ -256,21 +254,8 @@ _TWO_DEVICES = textwrap.dedent(
 
 
 def test_splatted_image_is_bitwise_identical_on_two_devices(tmp_path, cornell):
-    script = _TWO_DEVICES.format(size=SIZE, depth=DEPTH)
-    env = dict(
-        os.environ,
-        JAX_PLATFORMS="cpu",
-        XLA_FLAGS="--xla_force_host_platform_device_count=2 --xla_cpu_multi_thread_eigen=false",
-    )
     path = tmp_path / "two.npy"
-    done = subprocess.run(
-        [sys.executable, "-c", script, str(path)],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert done.returncode == 0, done.stderr[-3000:]
+    run_on_two_cpu_devices(_TWO_DEVICES.format(size=SIZE, depth=DEPTH), str(path))
     one = mcrender.render(
         cornell, LightTracer(max_depth=DEPTH), spp=16, key=jax.random.key(9), chunk_spp=16,
         pixel_filter="tent",

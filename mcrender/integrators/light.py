@@ -50,7 +50,7 @@ from mcrender._typing import RGB, Array, Bool, Scalar, Vec3
 from mcrender.bsdf import IMPORTANCE
 from mcrender.frame import dot, safe_divide, to_local
 from mcrender.integrators.base import AbstractIntegrator, Estimate, Splats
-from mcrender.integrators.path import RR_MODES
+from mcrender.integrators.path import check_walk_settings
 from mcrender.integrators.roulette import MAX_SURVIVAL, max_component, russian_roulette
 from mcrender.integrators.wavefront import Walk, run_bounded, run_wavefront
 
@@ -109,29 +109,7 @@ class LightTracer(AbstractIntegrator):
     lanes: int = eqx.field(static=True, default=8192)
 
     def __check_init__(self):
-        if self.rr not in RR_MODES:
-            raise ValueError(
-                f"`rr` (Russian roulette) must be None, 'throughput' or 'albedo', got {self.rr!r}."
-            )
-        for name in ("rr_depth", "depth_bound", "lanes"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"`{name}` must be a positive int, got {value!r}.")
-        if self.max_depth is None:
-            if self.rr is None:
-                raise ValueError(
-                    "`max_depth=None` (no depth limit) needs Russian roulette to end light "
-                    "paths without bias: pass `rr='throughput'` or `rr='albedo'`."
-                )
-        elif (
-            not isinstance(self.max_depth, int)
-            or isinstance(self.max_depth, bool)
-            or self.max_depth < 1
-        ):
-            raise ValueError(
-                f"`max_depth` (the largest number of path segments) must be a positive int "
-                f"or None, got {self.max_depth!r}."
-            )
+        check_walk_settings(self)
 
     @property
     def num_segments(self) -> int:

@@ -193,30 +193,7 @@ class PathTracer(AbstractIntegrator):
                 f"`strategy` must be one of {', '.join(repr(s) for s in STRATEGIES)}, got "
                 f"{self.strategy!r}."
             )
-        if self.rr not in RR_MODES:
-            raise ValueError(
-                f"`rr` (Russian roulette) must be None, 'throughput' or 'albedo', got {self.rr!r}."
-            )
-        for name in ("rr_depth", "depth_bound", "lanes"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"`{name}` must be a positive int, got {value!r}.")
-        if self.max_depth is None:
-            if self.rr is None:
-                raise ValueError(
-                    "`max_depth=None` (no depth limit) needs Russian roulette to end paths "
-                    "without bias: pass `rr='throughput'` or `rr='albedo'`, or a finite "
-                    "`max_depth`."
-                )
-        elif (
-            not isinstance(self.max_depth, int)
-            or isinstance(self.max_depth, bool)
-            or self.max_depth < 1
-        ):
-            raise ValueError(
-                f"`max_depth` (the largest number of path segments) must be a positive int "
-                f"or None, got {self.max_depth!r}."
-            )
+        check_walk_settings(self)
 
     @property
     def num_segments(self) -> int:
@@ -424,6 +401,35 @@ class PathTracer(AbstractIntegrator):
 # ----------------------------------------------------------------------------------
 # Helpers
 # ----------------------------------------------------------------------------------
+
+
+def check_walk_settings(integrator) -> None:
+    """Validate a random walk's `max_depth`, `rr`, `rr_depth`, `depth_bound` and `lanes`.
+
+    Shared by the path and light tracers; raises `ValueError` naming the field.
+    """
+    if integrator.rr not in RR_MODES:
+        raise ValueError(
+            f"`rr` (Russian roulette) must be None, 'throughput' or 'albedo', got "
+            f"{integrator.rr!r}."
+        )
+    for name in ("rr_depth", "depth_bound", "lanes"):
+        value = getattr(integrator, name)
+        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+            raise ValueError(f"`{name}` must be a positive int, got {value!r}.")
+    depth = integrator.max_depth
+    if depth is None:
+        if integrator.rr is None:
+            raise ValueError(
+                "`max_depth=None` (no depth limit) needs Russian roulette to end paths "
+                "without bias: pass `rr='throughput'` or `rr='albedo'`, or a finite "
+                "`max_depth`."
+            )
+    elif not isinstance(depth, int) or isinstance(depth, bool) or depth < 1:
+        raise ValueError(
+            f"`max_depth` (the largest number of path segments) must be a positive int "
+            f"or None, got {depth!r}."
+        )
 
 
 def _camera_path(origin: Vec3, direction: Vec3, time: Scalar) -> _Path:
