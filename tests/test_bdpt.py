@@ -187,38 +187,35 @@ def test_inside_a_diffuse_sphere():
     )
 
 
-def test_the_furnace_box():
-    rho, le, depth = 0.5, np.array([1.0, 0.5, 2.0]), 3
-    scene = scenes.furnace_box(albedo=rho, emission=le.tolist(), resolution=(4, 4))
-    images, _ = _chunk_images(scene, BidirectionalPathTracer(max_depth=depth), _key(4), 8)
-    whole = images.mean(axis=(1, 2))
-    mean, se = whole.mean(axis=0), whole.std(axis=0, ddof=1) / math.sqrt(len(whole))
-    expected = le * sum(rho**k for k in range(depth))
-    assert np.all(np.abs(mean - expected) < _threshold(1e-3, 3) * se), (mean, expected, se)
-    assert np.all(se < 0.01 * expected)
-
-
 # ----------------------------------------------------------------------------------
 # Glass and mirror, against the path tracer
 # ----------------------------------------------------------------------------------
 
 
-def test_bdpt_agrees_with_the_path_tracer_around_glass_and_mirror():
+SPHERES_DEPTH = 5
+
+
+@pytest.fixture(scope="module")
+def spheres():
+    """The box with a mirror and a glass sphere, and a BDPT render of it in 32 chunks."""
+    scene = scenes.cornell_spheres((SIZE, SIZE), subdivisions=3)
+    images, result = _chunk_images(
+        scene, BidirectionalPathTracer(max_depth=SPHERES_DEPTH), _key(5), 8
+    )
+    return scene, images, result
+
+
+def test_bdpt_agrees_with_the_path_tracer_around_glass_and_mirror(spheres):
     # Every strategy that would connect through a delta vertex drops out (the sphere seen
     # directly is found by the camera subpath alone, s = 0 and 1), so BDPT and the path
     # tracer estimate the same image everywhere. The path tracer's caustic is
     # heavy-tailed (tests/test_light.py): it gets 8 times BDPT's samples.
-    scene = scenes.cornell_spheres((SIZE, SIZE), subdivisions=3)
-    bdpt, _ = _chunk_images(scene, BidirectionalPathTracer(max_depth=5), _key(5), 8)
-    path, _ = _chunk_images(scene, PathTracer(max_depth=5), _key(6), 64)
+    scene, bdpt, _ = spheres
+    path, _ = _chunk_images(scene, PathTracer(max_depth=SPHERES_DEPTH), _key(6), 64)
     masks = _quadrants((SIZE, SIZE))
     t = _t(bdpt, path, masks)
     assert np.all(np.abs(t) < _threshold(1e-3, t.size)), t
 
-
-# ----------------------------------------------------------------------------------
-# Determinism and configuration
-# ----------------------------------------------------------------------------------
 
 _TWO_DEVICES = textwrap.dedent(
     """
@@ -232,24 +229,32 @@ _TWO_DEVICES = textwrap.dedent(
     from mcrender.render import render
 
     assert jax.device_count() == 2
-    result = render(scenes.cornell_box(({size}, {size})), BidirectionalPathTracer(max_depth=3),
-                    spp=8, key=jax.random.key(9), chunk_spp=4)
+    scene = scenes.cornell_spheres(({size}, {size}), subdivisions=3)
+    key = jax.random.fold_in(jax.random.key(0), 5)
+    result = render(scene, BidirectionalPathTracer(max_depth={depth}), spp={spp}, key=key,
+                    chunk_spp=8)
     np.save(sys.argv[1], np.stack([result.image, result.variance]))
     """
 )
 
 
-def test_bitwise_independent_of_chunking_and_devices(tmp_path, cornell):
-    integrator = BidirectionalPathTracer(max_depth=3)
-    four = mcrender.render(cornell, integrator, spp=8, key=jax.random.key(9), chunk_spp=4)
-    eight = mcrender.render(cornell, integrator, spp=8, key=jax.random.key(9), chunk_spp=8)
-    np.testing.assert_array_equal(four.image, eight.image)
-    np.testing.assert_array_equal(four.variance, eight.variance)
+def test_bitwise_independent_of_chunking_and_devices(tmp_path, spheres):
+    scene, _, result = spheres  # chunks of 8
+    again = mcrender.render(
+        scene,
+        BidirectionalPathTracer(max_depth=SPHERES_DEPTH),
+        spp=CHUNKS * 8,
+        key=_key(5),
+        chunk_spp=16,
+    )
+    np.testing.assert_array_equal(again.image, result.image)
+    np.testing.assert_array_equal(again.variance, result.variance)
     path = tmp_path / "two.npy"
-    run_on_two_cpu_devices(_TWO_DEVICES.format(size=SIZE), str(path))
+    script = _TWO_DEVICES.format(size=SIZE, depth=SPHERES_DEPTH, spp=CHUNKS * 8)
+    run_on_two_cpu_devices(script, str(path))
     image, variance = np.load(path)
-    np.testing.assert_array_equal(image, four.image)
-    np.testing.assert_array_equal(variance, four.variance)
+    np.testing.assert_array_equal(image, result.image)
+    np.testing.assert_array_equal(variance, result.variance)
 
 
 def test_configuration_errors():

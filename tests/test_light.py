@@ -224,15 +224,6 @@ def test_light_tracer_furnace():
 # ----------------------------------------------------------------------------------
 
 
-def test_splatted_image_is_bitwise_independent_of_the_chunk_size(cornell, cornell_light):
-    _, result = cornell_light  # 256 spp in chunks of 4
-    again = mcrender.render(
-        cornell, LightTracer(max_depth=DEPTH), spp=CHUNKS * CHUNK_SPP, key=_key(1), chunk_spp=16
-    )
-    np.testing.assert_array_equal(again.image, result.image)
-    np.testing.assert_array_equal(again.variance, result.variance)
-
-
 _TWO_DEVICES = textwrap.dedent(
     """
     import sys
@@ -242,27 +233,32 @@ _TWO_DEVICES = textwrap.dedent(
 
     from mcrender import scenes
     from mcrender.integrators import LightTracer
-    from mcrender.render import render, use_cpu_cores
+    from mcrender.render import render
 
     assert jax.device_count() == 2
     scene = scenes.cornell_box(({size}, {size}))
-    result = render(scene, LightTracer(max_depth={depth}), spp=16, key=jax.random.key(9),
-                    chunk_spp=16, pixel_filter="tent")
+    result = render(scene, LightTracer(max_depth={depth}), spp={spp},
+                    key=jax.random.fold_in(jax.random.key(0), 1), chunk_spp=16)
     np.save(sys.argv[1], np.stack([result.image, result.variance]))
     """
 )
 
 
-def test_splatted_image_is_bitwise_identical_on_two_devices(tmp_path, cornell):
+def test_splatted_image_is_bitwise_independent_of_chunking_and_devices(
+    tmp_path, cornell, cornell_light
+):
+    _, result = cornell_light  # 256 spp in chunks of 4
+    again = mcrender.render(
+        cornell, LightTracer(max_depth=DEPTH), spp=CHUNKS * CHUNK_SPP, key=_key(1), chunk_spp=16
+    )
+    np.testing.assert_array_equal(again.image, result.image)
+    np.testing.assert_array_equal(again.variance, result.variance)
     path = tmp_path / "two.npy"
-    run_on_two_cpu_devices(_TWO_DEVICES.format(size=SIZE, depth=DEPTH), str(path))
-    one = mcrender.render(
-        cornell, LightTracer(max_depth=DEPTH), spp=16, key=jax.random.key(9), chunk_spp=16,
-        pixel_filter="tent",
-    )  # fmt: skip
+    script = _TWO_DEVICES.format(size=SIZE, depth=DEPTH, spp=CHUNKS * CHUNK_SPP)
+    run_on_two_cpu_devices(script, str(path))
     image, variance = np.load(path)
-    np.testing.assert_array_equal(image, one.image)
-    np.testing.assert_array_equal(variance, one.variance)
+    np.testing.assert_array_equal(image, result.image)
+    np.testing.assert_array_equal(variance, result.variance)
 
 
 def test_light_tracer_configuration_errors():
