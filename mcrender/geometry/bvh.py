@@ -1,16 +1,25 @@
 """Bounding volume hierarchy: binned-SAH build on the host (numpy, vectorized).
 
 The build splits all nodes of one tree level at once: every triangle of the level
-is binned by its centroid into `num_bins` bins per axis of its node's centroid
-bounds, the bins' boxes and counts are reduced per node, and a prefix/suffix sweep
-gives the surface area heuristic (SAH) cost of every candidate plane,
+is binned by its centroid into `num_bins` bins along its node's axis of widest
+centroid extent (fewer bins for nodes of at most 16 triangles), the bins' boxes and
+counts are reduced per node, and a prefix/suffix sweep gives the surface area
+heuristic (SAH) cost of every candidate plane,
 
     C(split) = C_trav + (A_L N_L + A_R N_R) / A,      C(leaf) = N,
 
-(intersection cost 1, `C_trav` the relative cost of a box test). A node becomes a
-leaf when it holds at most `max_leaf_size` triangles and the leaf is not dearer
-than the best split; a node whose centroids all coincide is split at the median
-of its range.
+(intersection cost 1, `C_trav` the relative cost of a box test). Nodes of more than
+`4 SAMPLE` triangles choose their plane on all three axes from a sample of `SAMPLE`
+of their triangles. A node becomes a leaf when it holds at most `max_leaf_size`
+triangles and the leaf is not dearer than the best split; a node whose centroids
+all coincide is split at the median of its range. A level's triangles are kept
+contiguous per node (float32 boxes, structure of arrays) and partitioned stably, so
+no level gathers them at random: 1M triangles build in ~3 s (benchmarks/RESULTS.md).
+
+For a tree walk, the largest triangles may be set apart (`build_bvh(dense_large=)`,
+by default chosen by cost in `_large_triangles`): the root's first child holds them,
+every ray tests them densely, and only rays whose segment meets the box of the
+root's second child walk that subtree.
 
 The binary tree is stored depth first (pbrt's `LinearBVHNode`): the first child
 follows its parent, the second child's index is stored, and every leaf references
@@ -26,8 +35,20 @@ import numpy as np
 
 from mcrender._typing import Array, Float, Int
 
+SAMPLE = 4096
+"""Items per node on which the SAH of nodes of more than `4 SAMPLE` items is evaluated."""
+
 MAX_LEAF_SIZE = 16
 """Largest allowed `max_leaf_size`."""
+
+WALK_COST = 300.0
+"""A tree walk's cost per ray in dense triangle tests (for `_large_triangles`)."""
+
+HYBRID_COST = 20.0
+"""The fixed cost per ray of a dense part ahead of the walk, in dense triangle tests."""
+
+MAX_LARGE_TRIANGLES = 64
+"""Most triangles tested densely ahead of the tree walk (`build_bvh(large=...)`)."""
 
 DENSE_TRIANGLES = 64
 """Meshes of at most this many triangles are traversed densely by default (`build_bvh`):
@@ -65,10 +86,16 @@ class BVH(eqx.Module):
     - `tri_rot`: `(F,)` rotation `r`: stored vertex `a` is face vertex `r`.
     - `vertices`, `faces`: the mesh as given (float32, int32).
 
+    Hybrid traversal (`mcrender.geometry.traverse`): rows `0 ... num_large - 1` of
+    `tri_data` are tested densely by every ray, then the rays whose segment meets
+    `walk_box` (`lo` and `hi` of the rest) walk the subtree at wide node `walk_root`.
+
+    - `walk_box`: `(2, 3)` the box of the walked subtree.
+
     Static: `width`, `depth` (levels of the wide tree, bounds the traversal stack),
     `dense`: rays are tested against every triangle instead of traversing the tree
-    (`mcrender.geometry.traverse`; the default for meshes of at most
-    `DENSE_TRIANGLES` triangles).
+    (the default for meshes of at most `DENSE_TRIANGLES` triangles; then
+    `num_large = F`), `num_large` and `walk_root` (above).
     """
 
     node_lo: Float[Array, "N 3"]
@@ -83,9 +110,12 @@ class BVH(eqx.Module):
     tri_rot: Int[Array, " F"]
     vertices: Float[Array, "V 3"]
     faces: Int[Array, "F 3"]
+    walk_box: Float[Array, "2 3"]
     width: int = eqx.field(static=True)
     depth: int = eqx.field(static=True)
     dense: bool = eqx.field(static=True, default=False)
+    num_large: int = eqx.field(static=True, default=0)
+    walk_root: int = eqx.field(static=True, default=0)
 
     @property
     def num_triangles(self) -> int:
@@ -121,95 +151,164 @@ def _validate(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _half_area(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Half the surface area of boxes `(..., 3)`, 0 for empty boxes."""
-    e = np.maximum(hi - lo, 0.0)
+    """Half the surface area of boxes `(..., 3)`, 0 for empty boxes (float64)."""
+    e = np.maximum(hi - lo, 0.0).astype(np.float64)
     return e[..., 0] * e[..., 1] + e[..., 1] * e[..., 2] + e[..., 2] * e[..., 0]
 
 
-def _half_area_soa(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """`_half_area` of boxes stored coordinates first, `(3, ...)`."""
-    e = np.maximum(hi - lo, 0.0)
+def _half_area_soa(lo: np.ndarray, hi: np.ndarray, dtype=np.float64) -> np.ndarray:
+    """`_half_area` of boxes stored coordinates first, `(3, ...)`, in `dtype`."""
+    e = np.maximum(hi - lo, 0.0).astype(dtype, copy=False)
     return e[0] * e[1] + e[1] * e[2] + e[2] * e[0]
 
 
-def _segment_ids(counts: np.ndarray) -> np.ndarray:
-    return np.repeat(np.arange(counts.size), counts)
+def _segment_reduce(op, values: np.ndarray, seg: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """`op` (`np.minimum` or `np.maximum`) over each node's items: `(3, n)` to `(3, m)`.
 
-
-def _concat_ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
-    """`concatenate([arange(s, s + c) for s, c in zip(starts, counts)])`, vectorized."""
-    seg = _segment_ids(counts)
-    offsets = np.cumsum(counts) - counts
-    return starts[seg] + (np.arange(counts.sum()) - offsets[seg])
-
-
-def _segmented_scan(op, values: np.ndarray, seg: np.ndarray, span: int, reverse: bool):
-    """Inclusive scan of `op` along the last axis within runs of equal `seg`.
-
-    Hillis-Steele doubling: `ceil(log2 span)` vector steps for runs of at most `span`.
+    `reduceat` for a few long runs; `ufunc.at` when the runs are short (at the deep
+    levels, hundreds of thousands of nodes of 1-4 items: 4-5x faster there).
     """
-    out = values.copy()
-    shift = 1
-    while shift < min(span, seg.size):
-        same = seg[shift:] == seg[:-shift]
-        if reverse:
-            out[:, :-shift] = np.where(same, op(out[:, :-shift], out[:, shift:]), out[:, :-shift])
-        else:
-            out[:, shift:] = np.where(same, op(out[:, shift:], out[:, :-shift]), out[:, shift:])
-        shift *= 2
+    if offsets.size * 16 < seg.size:
+        return op.reduceat(values, offsets, axis=1)
+    out = np.full((3, offsets.size), np.inf if op is np.minimum else -np.inf, values.dtype)
+    for k in range(3):
+        op.at(out[k], seg, values[k])
     return out
 
 
-def _bin_sweep(seg, bins, ilo, ihi, num_bins, offsets, level_count):
-    """SAH sweep of one axis over the non-empty bins `(node, bin)` of a level.
+def _scan(op, values: np.ndarray, reverse: bool = False) -> np.ndarray:
+    """Inclusive scan of `op` along axis 1 of `(k, B, m)`, in place, one step per bin.
 
-    Groups (non-empty bins) come in `(node, bin)` order. For group `g` of node `s`
-    the candidate split puts groups `<= g` left: cost `A_L N_L + A_R N_R` (`inf` for
-    the node's last group). Returns the groups' node, bin, cost and `N_L`.
+    (`np.minimum.accumulate` along a middle axis ran 5-20x slower than these steps.)
     """
-    key = seg * num_bins + bins
-    present = np.zeros(level_count.size * num_bins, bool)
-    present[key] = True
-    group_of_key = np.cumsum(present) - 1
-    g = group_of_key[key]
-    keys = np.nonzero(present)[0]
-    g_seg, g_bin = np.divmod(keys, num_bins)
-    size = keys.size
-    g_lo = np.full((3, size), np.inf)
-    g_hi = np.full((3, size), -np.inf)
+    steps = range(values.shape[1] - 2, -1, -1) if reverse else range(1, values.shape[1])
+    for j in steps:
+        k = j + 1 if reverse else j - 1
+        op(values[:, j], values[:, k], out=values[:, j])
+    return values
+
+
+def _bin_costs(seg, bins, lo, hi, num_bins, count, dtype):
+    """SAH costs `A_L N_L + A_R N_R` of the `num_bins - 1` bin boundaries of every node.
+
+    Items (columns of `lo`, `hi`: `(3, n)` boxes) belong to node `seg` and fall in bin
+    `bins`; boundary `j` puts bins `<= j` left. Arrays are laid out bin first,
+    `(num_bins, m)`, so the prefix and suffix boxes are scans along the first axis,
+    vectorized over the nodes. Areas and costs are computed in `dtype`. Returns
+    `(cost, n_left)`, both `(num_bins - 1, m)`; `cost` is `inf` where a side is empty.
+    """
+    m = count.size
+    cell = bins * m + seg
+    cell_lo = np.full((3, num_bins * m), np.inf, np.float32)
+    cell_hi = np.full((3, num_bins * m), -np.inf, np.float32)
     for k in range(3):
-        np.minimum.at(g_lo[k], g, ilo[k])
-        np.maximum.at(g_hi[k], g, ihi[k])
-    n_left = np.cumsum(np.bincount(g, minlength=size)) - offsets[g_seg]
-    left_area = _half_area_soa(
-        _segmented_scan(np.minimum, g_lo, g_seg, num_bins, False),
-        _segmented_scan(np.maximum, g_hi, g_seg, num_bins, False),
+        np.minimum.at(cell_lo[k], cell, lo[k])
+        np.maximum.at(cell_hi[k], cell, hi[k])
+    cell_lo = cell_lo.reshape(3, num_bins, m)
+    cell_hi = cell_hi.reshape(3, num_bins, m)
+    right = _half_area_soa(
+        _scan(np.minimum, cell_lo.copy(), reverse=True),
+        _scan(np.maximum, cell_hi.copy(), reverse=True),
+        dtype,
+    )[1:]
+    left = _half_area_soa(_scan(np.minimum, cell_lo), _scan(np.maximum, cell_hi), dtype)[:-1]
+    n_left = np.bincount(cell, minlength=num_bins * m).reshape(1, num_bins, m).astype(dtype)
+    n_left = _scan(np.add, n_left)[0, :-1]
+    n_right = count.astype(dtype) - n_left
+    cost = left * n_left + right * n_right
+    cost[(n_left == 0) | (n_right == 0)] = np.inf
+    return cost, n_left
+
+
+def _sampled_splits(nodes, offsets, count, lo, hi, centroid, c_lo, scale, num_bins, dtype):
+    """`(axis, best_bin, best_cost)` of large nodes from `SAMPLE` of their items, all axes.
+
+    The items of a node at regular steps through its range stand for all of them: the
+    SAH of every boundary on each of the three axes is evaluated on the sample, and all
+    items are then partitioned by the chosen boundary. Binning every item on the axis
+    of widest extent only (the rule for smaller nodes) cost the Cornell box with a
+    sphere 15 % in SAH; binning every item on all axes, three times the build.
+    """
+    k = nodes.size
+    sub_seg = np.repeat(np.arange(k), SAMPLE)
+    items = (
+        offsets[nodes][sub_seg] + (np.tile(np.arange(SAMPLE), k) * count[nodes][sub_seg]) // SAMPLE
     )
-    right_lo = _segmented_scan(np.minimum, g_lo, g_seg, num_bins, True)
-    right_hi = _segmented_scan(np.maximum, g_hi, g_seg, num_bins, True)
-    has_next = np.zeros(size, bool)
-    has_next[:-1] = g_seg[1:] == g_seg[:-1]
-    right_area = np.zeros(size)
-    right_area[:-1] = _half_area_soa(right_lo[:, 1:], right_hi[:, 1:])
-    n_right = level_count[g_seg] - n_left
-    cost = np.where(has_next, left_area * n_left + right_area * n_right, np.inf)
-    return g_seg, g_bin, cost, n_left
+    sample_lo, sample_hi = lo[:, items], hi[:, items]
+    costs, picks = [], []
+    for a in range(3):
+        where = (centroid[a, items] - c_lo[a, nodes][sub_seg]) * scale[a, nodes][sub_seg]
+        bins = np.minimum((where * num_bins).astype(np.int64), num_bins - 1)
+        cost, _ = _bin_costs(
+            sub_seg, bins, sample_lo, sample_hi, num_bins, np.full(k, SAMPLE), dtype
+        )
+        picks.append(np.argmin(cost, axis=0))
+        costs.append(cost[picks[-1], np.arange(k)])
+    axis = np.argmin(np.stack(costs), axis=0)  # the first axis on ties
+    return axis, np.stack(picks)[axis, np.arange(k)], np.stack(costs)[axis, np.arange(k)]
 
 
-def _first_minimum(score: np.ndarray, g_seg: np.ndarray, m: int):
-    """Per node: the smallest `score` of its groups and the first group attaining it."""
-    first = np.searchsorted(g_seg, np.arange(m))
-    best = np.minimum.reduceat(score, first)
-    index = np.arange(score.size)
-    at_best = np.where(score == best[g_seg], index, score.size)
-    return best, np.minimum.reduceat(at_best, first)
+def _best_splits(seg, where, lo, hi, num_bins, count, split, dtype, decided):
+    """Every node's bins and its best boundary: `(bins, best_bin, best_cost)`.
+
+    `where` places each item's centroid in `[0, 1]` along its node's axis. Nodes of
+    `c <= 4` items use `c` bins, of at most 16 items 8 bins, larger ones `num_bins`: a
+    small node gains little from more bins than items (the same SAH on the displaced
+    spheres), and the bin-first arrays of `_bin_costs` would be mostly empty (the deep
+    levels hold hundreds of thousands of nodes of 2-4 items).
+    `best_cost` is `inf` where no boundary has items on both sides; with `split =
+    "median"` the boundary is the one nearest the median instead. Nodes marked
+    `decided` get their bins only (`best_bin = 0`, `best_cost = inf`).
+    """
+    m = count.size
+    node_bins = np.minimum(
+        num_bins, np.where(count <= 4, np.maximum(count, 2), np.where(count <= 16, 8, num_bins))
+    )
+    bins = np.minimum((where * node_bins[seg]).astype(np.int64), node_bins[seg] - 1)
+    best_bin = np.zeros(m, np.int64)
+    best_cost = np.full(m, np.inf)
+    # A single item cannot be split; sampled nodes are decided already.
+    node_bins = np.where((count > 1) & ~decided, node_bins, 0)
+    for b in np.unique(node_bins[node_bins > 0]):
+        nodes = np.nonzero(node_bins == b)[0]
+        if nodes.size == m:
+            items, sub_seg = slice(None), seg
+        else:
+            items = np.nonzero(node_bins[seg] == b)[0]
+            rank = np.zeros(m, np.int64)
+            rank[nodes] = np.arange(nodes.size)
+            sub_seg = rank[seg[items]]
+        cost, n_left = _bin_costs(
+            sub_seg, bins[items], lo[:, items], hi[:, items], int(b), count[nodes], dtype
+        )
+        if split == "median":
+            score = np.where(np.isfinite(cost), np.abs(n_left - count[nodes] / 2), np.inf)
+        else:
+            score = cost
+        pick = np.argmin(score, axis=0)  # the first minimum
+        best_bin[nodes] = pick
+        best_cost[nodes] = cost[pick, np.arange(nodes.size)]
+    return bins, best_bin, best_cost
 
 
 def _build_binary(tri_lo, tri_hi, num_bins, max_leaf, traversal_cost, split="sah"):
-    """Level-by-level binned-SAH build; nodes in breadth-first creation order."""
+    """Level-by-level binned-SAH build; nodes in breadth-first creation order.
+
+    Every level splits all of its nodes at once. The items of the level's nodes are kept
+    contiguous per node in float32 structure-of-arrays boxes and partitioned in place
+    (stably), so no level gathers the triangles at random. Each node bins the centroids
+    on the axis of their widest extent (pbrt's rule; binning all three axes built trees
+    that traced at the same speed, at three times the cost) and splits at the boundary
+    of least SAH cost, the first on ties.
+    """
     num = tri_lo.shape[0]
-    centroid = 0.5 * (tri_lo + tri_hi)
-    perm = np.arange(num)
+    ids = np.arange(num)
+    lo = np.ascontiguousarray(tri_lo.T, np.float32)
+    hi = np.ascontiguousarray(tri_hi.T, np.float32)
+    perm = np.empty(num, np.int64)
+    # SAH costs in float32 where they cannot overflow (A N < 3e24 * 2e9).
+    span = float(np.max(hi.max(axis=1) - lo.min(axis=1)))
+    dtype = np.float32 if span < 1e12 else np.float64
     # Per-node records, appended level by level.
     starts, counts, lefts, rights, los, his, levels = [], [], [], [], [], [], []
     level_start = np.array([0])
@@ -219,66 +318,70 @@ def _build_binary(tri_lo, tri_hi, num_bins, max_leaf, traversal_cost, split="sah
     while level_start.size:
         m = level_start.size
         next_id += m
-        pos = _concat_ranges(level_start, level_count)
-        seg = _segment_ids(level_count)
         offsets = np.cumsum(level_count) - level_count
-        items = perm[pos]
-        lo = np.minimum.reduceat(tri_lo[items], offsets, axis=0)
-        hi = np.maximum.reduceat(tri_hi[items], offsets, axis=0)
-        c = centroid[items]
-        c_lo = np.minimum.reduceat(c, offsets, axis=0)
-        c_hi = np.maximum.reduceat(c, offsets, axis=0)
-        extent = c_hi - c_lo
-        scale = np.where(extent > 0, num_bins / np.where(extent > 0, extent, 1.0), 0.0)
-        bins = np.clip(((c - c_lo[seg]) * scale[seg]).astype(np.int64), 0, num_bins - 1)
-        ilo, ihi = tri_lo[items].T, tri_hi[items].T  # (3, n)
-        # Per axis: the best split among the non-empty bins of every node (an empty
-        # bin's boundary costs the same as the boundary after the last non-empty bin
-        # before it, which the first-minimum rule below picks anyway).
-        score = np.full((3, m), np.inf)
-        cost = np.full((3, m), np.inf)
-        split_bin = np.zeros((3, m), np.int64)
-        widest = np.argmax(extent, axis=1)
-        for axis in range(3):
-            g_seg, g_bin, g_cost, g_left = _bin_sweep(
-                seg, bins[:, axis], ilo, ihi, num_bins, offsets, level_count
+        seg = np.repeat(np.arange(m), level_count)
+        node_lo = _segment_reduce(np.minimum, lo, seg, offsets)
+        node_hi = _segment_reduce(np.maximum, hi, seg, offsets)
+        centroid = lo + hi  # twice the centroid: the bins are the same
+        c_lo = _segment_reduce(np.minimum, centroid, seg, offsets)
+        extent = _segment_reduce(np.maximum, centroid, seg, offsets) - c_lo
+        scale = np.where(extent > 0, 1 / np.where(extent > 0, extent, 1), 0)
+        axis = np.argmax(extent, axis=0)  # the widest, first on ties
+        sampled = (level_count > 4 * SAMPLE) & (split == "sah")
+        if sampled.any():
+            big = np.nonzero(sampled)[0]
+            axis[big], big_bin, big_cost = _sampled_splits(
+                big, offsets, level_count, lo, hi, centroid, c_lo, scale, num_bins, dtype
             )
-            if split == "median":  # the bin boundary nearest the median on the widest axis
-                g_score = np.abs(g_left - level_count[g_seg] / 2).astype(np.float64)
-                g_score = np.where(np.isfinite(g_cost) & (widest[g_seg] == axis), g_score, np.inf)
-            else:
-                g_score = g_cost
-            score[axis], pick = _first_minimum(g_score, g_seg, m)
-            cost[axis] = np.where(np.isfinite(score[axis]), g_cost[pick], np.inf)
-            split_bin[axis] = g_bin[pick]
-        best_axis = np.argmin(score, axis=0)  # first axis on ties
-        best_bin = split_bin[best_axis, np.arange(m)]
-        best_cost = cost[best_axis, np.arange(m)]
-        leaf_only_when_small = split == "median"
-        node_area = _half_area(lo, hi)
-        split_cost = traversal_cost + best_cost / np.where(node_area > 0, node_area, 1.0)
+        # Position of each centroid in its node's range on the node's axis, in [0, 1].
+        nodes = np.arange(m)
+        item_axis = axis[seg]
+        c = np.where(
+            item_axis == 0, centroid[0], np.where(item_axis == 1, centroid[1], centroid[2])
+        )
+        where = (c - c_lo[axis, nodes][seg]) * scale[axis, nodes][seg]
+        bins, best_bin, best_cost = _best_splits(
+            seg, where, lo, hi, num_bins, level_count, split, dtype, sampled
+        )
+        if sampled.any():
+            best_bin[big], best_cost[big] = big_bin, big_cost
         has_split = np.isfinite(best_cost)
-        if leaf_only_when_small:
+        node_area = _half_area_soa(node_lo, node_hi)
+        split_cost = traversal_cost + best_cost / np.where(node_area > 0, node_area, 1.0)
+        if split == "median":  # leaves only when small
             leaf = level_count <= max_leaf
         else:
             leaf = (level_count <= max_leaf) & (~has_split | (level_count <= split_cost))
-        # Partition each split node's range stably: left items first.
-        local = np.arange(pos.size) - offsets[seg]
+        # The items of leaves are placed; those of split nodes are partitioned stably,
+        # left items first (all centroids equal: the first half left).
+        local = np.arange(seg.size) - np.repeat(offsets, level_count)
         go_left = np.where(
-            has_split[seg],
-            bins[np.arange(pos.size), best_axis[seg]] <= best_bin[seg],
-            local < level_count[seg] // 2,  # all centroids equal: median split
+            np.repeat(has_split, level_count),
+            bins <= np.repeat(best_bin, level_count),
+            local < np.repeat(level_count // 2, level_count),
         )
-        split_item = ~leaf[seg]
-        n_left_node = np.bincount(seg, weights=go_left, minlength=m).astype(np.int64)
-        rank_left = np.cumsum(go_left) - go_left
-        rank_left = rank_left - rank_left[offsets][seg]
-        rank_right = local - rank_left
-        new_local = np.where(go_left, rank_left, n_left_node[seg] + rank_right)
-        new_pos = level_start[seg] + new_local
-        perm[new_pos[split_item]] = items[split_item]
-        # Children of split nodes form the next level.
+        if leaf.any():
+            in_leaf = np.repeat(leaf, level_count)
+            perm[(np.repeat(level_start, level_count) + local)[in_leaf]] = ids[in_leaf]
+        lefts_before = np.concatenate([[0], np.cumsum(go_left)])
+        n_left_node = lefts_before[offsets + level_count] - lefts_before[offsets]
+        rank_left = lefts_before[:-1] - np.repeat(lefts_before[offsets], level_count)
+        new_local = np.where(
+            go_left, rank_left, np.repeat(n_left_node, level_count) + local - rank_left
+        )
         split_nodes = np.nonzero(~leaf)[0]
+        # Positions in the next level's compact arrays (the split nodes' items only).
+        kept_count = np.where(leaf, 0, level_count)
+        dest = np.repeat(np.cumsum(kept_count) - kept_count, level_count) + new_local
+        if leaf.any():
+            keep = np.nonzero(~in_leaf)[0]
+            source = np.empty(keep.size, np.int64)
+            source[dest[keep]] = keep
+        else:
+            source = np.empty(seg.size, np.int64)
+            source[dest] = np.arange(seg.size)
+        ids, lo, hi = ids[source], np.take(lo, source, axis=1), np.take(hi, source, axis=1)
+        # Children of split nodes form the next level.
         k = split_nodes.size
         child_left = next_id + 2 * np.arange(k)
         left = np.full(m, -1)
@@ -289,8 +392,8 @@ def _build_binary(tri_lo, tri_hi, num_bins, max_leaf, traversal_cost, split="sah
         counts.append(np.where(leaf, level_count, 0))
         lefts.append(left)
         rights.append(right)
-        los.append(lo)
-        his.append(hi)
+        los.append(node_lo.T)
+        his.append(node_hi.T)
         levels.append(np.full(m, level))
         nl = n_left_node[split_nodes]
         s = level_start[split_nodes]
@@ -333,11 +436,12 @@ def _depth_first_order(children: np.ndarray, levels: np.ndarray) -> np.ndarray:
     return order
 
 
-def _collapse(left, right, area, width):
+def _collapse(left, right, area, width, keep_root=False):
     """Wide nodes from the binary tree: open the largest-area interior child until full.
 
     Returns the binary ids of the wide nodes' children `(M, W)` (`-1` empty) and the
-    binary id of every wide node, in breadth-first order.
+    binary id of every wide node, in breadth-first order. With `keep_root` the root's
+    two children are not opened (each stays the root of its own wide subtree).
     """
     interior = left >= 0
     if not interior[0]:  # a single leaf: one wide node holding it
@@ -355,6 +459,8 @@ def _collapse(left, right, area, width):
             open_area = np.where(
                 (ch >= 0) & interior[np.maximum(ch, 0)], area[np.maximum(ch, 0)], -1.0
             )
+            if keep_root and frontier[0] == 0:
+                open_area[0] = -1.0
             pick = np.argmax(open_area, axis=1)
             rows = np.nonzero(open_area[np.arange(frontier.size), pick] >= 0)[0]
             opened = ch[rows, pick[rows]]
@@ -368,6 +474,80 @@ def _collapse(left, right, area, width):
     return np.concatenate(wide_children), np.concatenate(wide_nodes)
 
 
+def _largest(values: np.ndarray, count: int) -> np.ndarray:
+    """Indices of the `count` largest `values`, largest first (ties: lower index first)."""
+    if count == 0:
+        return np.zeros(0, np.int64)
+    kth = -np.partition(-values, count - 1)[count - 1]
+    above = np.nonzero(values > kth)[0]
+    top = np.concatenate([above, np.nonzero(values == kth)[0][: count - above.size]])
+    return top[np.lexsort((top, -values[top]))]
+
+
+def _large_triangles(tri_lo, tri_hi, max_count: int) -> np.ndarray:
+    """The triangles tested densely ahead of the tree walk: the `k` largest, `k` by cost.
+
+    A ray that meets the scene's box `S` meets the box `B_k` of the triangles left to the
+    tree after the `k` largest (by box area) with probability `P_k = A(B_k) / A(S)`
+    (Cauchy-Crofton: the measure of lines meeting a convex body is proportional to its
+    surface area). Testing those `k` densely costs `k` triangle tests per ray, walking
+    the tree about `WALK_COST` of them, so `k` minimizes
+    `k + WALK_COST P_k (+ HYBRID_COST if k > 0)`. A room around a detailed object (the
+    Cornell box and a sphere) takes the room's walls; a mesh of similar triangles, none.
+    Returns the chosen triangles' indices (largest first).
+    """
+    count = min(max_count, tri_lo.shape[0] - MAX_LEAF_SIZE - 1)
+    if count <= 0:
+        return np.zeros(0, np.int64)
+    order = _largest(_half_area(tri_lo, tri_hi), count)
+    rest = np.ones(tri_lo.shape[0], bool)
+    rest[order] = False
+    # Boxes of order[k:] and the rest for k = 0 .. count, by suffix minima and maxima.
+    rest = rest[:, None]
+    lo = np.concatenate([tri_lo[order], tri_lo.min(axis=0, where=rest, initial=np.inf)[None]])
+    hi = np.concatenate([tri_hi[order], tri_hi.max(axis=0, where=rest, initial=-np.inf)[None]])
+    lo = np.minimum.accumulate(lo[::-1], axis=0)[::-1]
+    hi = np.maximum.accumulate(hi[::-1], axis=0)[::-1]
+    area = _half_area(lo, hi)
+    if area[0] <= 0:
+        return np.zeros(0, np.int64)
+    k = np.arange(count + 1)
+    cost = k + WALK_COST * area / area[0] + np.where(k > 0, HYBRID_COST, 0.0)
+    return order[: int(np.argmin(cost))]
+
+
+def _build_parts(tri_lo, tri_hi, large, num_bins, max_leaf, traversal_cost, split):
+    """`_build_binary` of the `large` triangles and of the rest, joined under one root.
+
+    The root's first child is the tree of the large triangles (their rows come first in
+    `prim_index`), its second the tree of the rest; node ids and levels are renumbered.
+    """
+    num = tri_lo.shape[0]
+    rest = np.setdiff1d(np.arange(num), large, assume_unique=True)
+    parts = []
+    for ids in (large, rest):
+        parts.append(
+            _build_binary(tri_lo[ids], tri_hi[ids], num_bins, max_leaf, traversal_cost, split)
+        )
+    (p_a, s_a, c_a, l_a, r_a, lo_a, hi_a, v_a), (p_b, s_b, c_b, l_b, r_b, lo_b, hi_b, v_b) = parts
+    n_a = s_a.size
+
+    def shift(child, by):
+        return np.where(child >= 0, child + by, -1)
+
+    cat = np.concatenate
+    return (
+        cat([large[p_a], rest[p_b]]),
+        cat([[0], s_a, s_b + large.size]),
+        cat([[0], c_a, c_b]),
+        cat([[1], shift(l_a, 1), shift(l_b, 1 + n_a)]),
+        cat([[1 + n_a], shift(r_a, 1), shift(r_b, 1 + n_a)]),
+        cat([np.minimum(lo_a[:1], lo_b[:1]), lo_a, lo_b]),
+        cat([np.maximum(hi_a[:1], hi_b[:1]), hi_a, hi_b]),
+        cat([[0], v_a + 1, v_b + 1]),
+    )
+
+
 def build_bvh(
     vertices,
     faces,
@@ -378,6 +558,7 @@ def build_bvh(
     traversal_cost: float = 1.0,
     split: str = "sah",
     dense: bool | None = None,
+    dense_large: int | None = None,
 ) -> BVH:
     """Build a binned-SAH BVH over a triangle mesh (host, numpy).
 
@@ -398,6 +579,10 @@ def build_bvh(
     - `dense`: test every ray against every triangle rather than traverse the tree
       (`True`, `False`, or `None`: dense for at most `DENSE_TRIANGLES` triangles, where
       it is the faster of the two; `benchmarks/RESULTS.md`). Either gives the same hits.
+    - `dense_large`: for a tree walk, the number of largest triangles (by box area) that
+      every ray tests densely first; the walk then covers the rest, and only rays whose
+      segment meets the rest's box walk it (`None`: chosen by cost, e.g. the walls of a
+      room around a detailed object; `0`: none). At most `MAX_LARGE_TRIANGLES`.
 
     **Returns:**
 
@@ -416,12 +601,33 @@ def build_bvh(
     if dense not in (None, True, False):
         raise ValueError(f"`dense` must be True, False or None, got {dense!r}.")
     vertices, faces = _validate(vertices, faces)
+    num_faces = faces.shape[0]
+    if dense_large is not None and not (
+        0 <= dense_large <= min(MAX_LARGE_TRIANGLES, num_faces - MAX_LEAF_SIZE - 1)
+        or dense_large == 0
+    ):
+        raise ValueError(
+            f"`dense_large` must be None or in [0, {MAX_LARGE_TRIANGLES}] and leave more than "
+            f"{MAX_LEAF_SIZE} triangles to the tree, got {dense_large} of {num_faces}."
+        )
+    dense = num_faces <= DENSE_TRIANGLES if dense is None else dense
     tri = vertices[faces]  # (F, 3, 3) float32
-    tri_lo = tri.min(axis=1).astype(np.float64)
-    tri_hi = tri.max(axis=1).astype(np.float64)
-    perm, start, count, left, right, lo, hi, levels = _build_binary(
-        tri_lo, tri_hi, num_bins, max_leaf_size, traversal_cost, split
-    )
+    tri_lo = np.minimum(np.minimum(tri[:, 0], tri[:, 1]), tri[:, 2])
+    tri_hi = np.maximum(np.maximum(tri[:, 0], tri[:, 1]), tri[:, 2])
+    if dense:
+        large = np.zeros(0, np.int64)
+    elif dense_large is None:
+        large = _large_triangles(tri_lo, tri_hi, MAX_LARGE_TRIANGLES)
+    else:
+        large = _largest(_half_area(tri_lo, tri_hi), dense_large)
+    if large.size:
+        perm, start, count, left, right, lo, hi, levels = _build_parts(
+            tri_lo, tri_hi, large, num_bins, max_leaf_size, traversal_cost, split
+        )
+    else:
+        perm, start, count, left, right, lo, hi, levels = _build_binary(
+            tri_lo, tri_hi, num_bins, max_leaf_size, traversal_cost, split
+        )
     # Exact float32 boxes: reductions of float32 values are exact, so every triangle lies
     # inside its leaf box and every child box inside its parent's.
     lo = lo.astype(np.float32)
@@ -441,10 +647,12 @@ def build_bvh(
     last = np.zeros(len(perm), bool)
     last[(start + count - 1)[is_leaf]] = True
     flags = (fo[:, 1] > fo[:, 2]).astype(np.float32) + 2.0 * last
-    tri_data = np.concatenate([vertices[fo].reshape(-1, 9), flags[:, None]], axis=1)
+    tri_data = np.empty((len(perm), 10), np.float32)
+    tri_data[:, :9] = vertices[fo].reshape(-1, 9)
+    tri_data[:, 9] = flags
     # Wide tree.
     area = _half_area(lo, hi)
-    wide_ch, wide_ids = _collapse(left, right, area, width)
+    wide_ch, wide_ids = _collapse(left, right, area, width, keep_root=large.size > 0)
     wide_of_node = np.full(n, -1)
     wide_of_node[wide_ids] = np.arange(wide_ids.size)
     wide_levels = np.zeros(wide_ids.size, dtype=np.int64)
@@ -473,9 +681,12 @@ def build_bvh(
         child_is_leaf, -start[safe] - 1, w_order[np.maximum(wide_of_node[safe], 0)]
     )
     wide_child = np.where(valid, wide_child, 0).astype(np.int32)
-    box_lo = np.where(valid[..., None], lo[safe], np.inf)  # (M, W, 3)
-    box_hi = np.where(valid[..., None], hi[safe], -np.inf)
-    wide_box = np.concatenate([box_lo, box_hi], axis=2).transpose(0, 2, 1).astype(np.float32)
+    # The walk starts at the wide root, or at the root of the rest's tree (a hybrid).
+    walk_node = right[0] if large.size else 0
+    walk_root = int(w_order[wide_of_node[walk_node]])
+    wide_box = np.empty((len(ch_sorted), 6, width), np.float32)  # lo_x .. hi_z per child
+    wide_box[:, :3] = np.where(valid[..., None], lo[safe], np.inf).transpose(0, 2, 1)
+    wide_box[:, 3:] = np.where(valid[..., None], hi[safe], -np.inf).transpose(0, 2, 1)
     return BVH(
         node_lo=jnp.asarray(lo[inv]),
         node_hi=jnp.asarray(hi[inv]),
@@ -485,11 +696,14 @@ def build_bvh(
         prim_index=jnp.asarray(perm.astype(np.int32)),
         wide_box=jnp.asarray(wide_box),
         wide_child=jnp.asarray(wide_child),
-        tri_data=jnp.asarray(tri_data.astype(np.float32)),
+        tri_data=jnp.asarray(tri_data),
         tri_rot=jnp.asarray(tri_rot.astype(np.int32)),
         vertices=jnp.asarray(vertices),
         faces=jnp.asarray(faces.astype(np.int32)),
+        walk_box=jnp.asarray(np.stack([lo[walk_node], hi[walk_node]])),
         width=width,
         depth=depth,
-        dense=len(faces) <= DENSE_TRIANGLES if dense is None else dense,
+        dense=dense,
+        num_large=num_faces if dense else int(large.size),
+        walk_root=walk_root,
     )
