@@ -411,6 +411,36 @@ def test_dense_and_tree_traversal_agree_on_the_cornell_box():
     np.testing.assert_array_equal(blocked, expected)
 
 
+def test_large_triangles_tested_densely_ahead_of_the_walk():
+    """A room around a detailed sphere: the walls are set apart and tested densely, the
+    sphere walked; the same hits as the plain tree and as brute force."""
+    box = cornell_box()
+    sphere_v, sphere_f = make_displaced_sphere(8)
+    v = np.concatenate([np.asarray(box.vertices), 0.1 * sphere_v + np.float32([0.3, 0.1, 0.3])])
+    f = np.concatenate([np.asarray(box.faces), sphere_f + len(box.vertices)]).astype(np.int32)
+    v = v.astype(np.float32)
+    hybrid, tree = build_bvh(v, f), build_bvh(v, f, dense_large=0)
+    assert hybrid.num_large == len(box.faces) and tree.num_large == 0
+    _check_invariants(hybrid, v, f)
+    rng = np.random.default_rng(13)
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    o = rng.uniform(lo, hi, (N_RAYS, 3)).astype(np.float32)
+    d = _unit(rng, N_RAYS).astype(np.float32)
+    target = np.float32([0.3, 0.1, 0.3]) + 0.05 * rng.uniform(-1, 1, (N_RAYS // 2, 3))
+    d[: N_RAYS // 2] = target - o[: N_RAYS // 2]  # half the rays aimed at the sphere
+    a, b = intersect(tree, o, d, pool=POOL), intersect(hybrid, o, d, pool=POOL)
+    np.testing.assert_array_equal(np.asarray(a.prim), np.asarray(b.prim))
+    np.testing.assert_allclose(np.asarray(b.t), np.asarray(a.t), rtol=1e-6)
+    assert np.mean(np.asarray(b.prim) >= len(box.faces)) > 0.2  # rays hit the sphere
+    _check_against_reference({"vertices": v, "faces": f}, hybrid, o, d)
+    t_max = 0.5 * np.where(np.isfinite(np.asarray(a.t)), np.asarray(a.t), 1.0)
+    t_max[::2] *= 4.0
+    blocked = np.asarray(occluded(hybrid, o, d, jnp.asarray(t_max, jnp.float32), pool=POOL))
+    np.testing.assert_array_equal(blocked, np.asarray(a.t) < t_max)
+    with pytest.raises(ValueError, match="dense_large"):
+        build_bvh(v, f, dense_large=len(f))
+
+
 @pytest.mark.parametrize(
     "vertices, faces, match",
     [

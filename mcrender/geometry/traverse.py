@@ -94,8 +94,6 @@ class _Lanes(NamedTuple):
     ray: _Rays
     t: Array  # closest t so far (starts at t_max)
     code: Array  # row in tri_data of the closest hit, -1 none
-    b1: Array
-    b2: Array
     cur: Array  # current item: node >= 0, triangle row -(i + 1), or _DONE
     sp: Array  # stack size; stack[:, 0] holds _DONE
     stack: Array  # (pool, stack_capacity(bvh)) int32
@@ -120,6 +118,14 @@ def _ray_constants(ox, oy, oz, dx, dy, dz) -> _Rays:
         sheared.sy,
         sheared.sz,
     )
+
+
+def _once(fn, anchor):
+    """`fn()` computed once into its own buffers (`materialize` without the copy)."""
+    shapes = jax.eval_shape(fn)
+    token = jnp.ravel(anchor)[0] >= 0
+    zeros = lambda: jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)  # noqa: E731
+    return jax.lax.cond(token, fn, zeros)
 
 
 def _soa(rows):
@@ -163,12 +169,12 @@ def _triangle_test(bvh: BVH, item, ray: _Rays, t_max):
     one stacked array: its fusion evaluates the test once per lane, where separate
     outputs would each be a fusion recomputing the edge functions.
     """
-    row = materialize(_soa(bvh.tri_data[item]), ray.kz)  # (10, pool)
-    _, t, b1, b2 = _test_row(row, ray, t_max)
+    row = _once(lambda: _soa(bvh.tri_data[item]), ray.kz)  # (10, pool)
+    _, t, _, _ = _test_row(row, ray, t_max)
     flags = row[9]
     # One stacked result (one fusion reads the gathered rows once), then unpacked.
-    t, b1, b2, flags = materialize(jnp.stack([t, b1, b2, flags]), ray.kz)
-    return t < jnp.inf, t, b1, b2, flags >= 2.0
+    t, flags = materialize(jnp.stack([t, flags]), ray.kz)
+    return t < jnp.inf, t, flags >= 2.0
 
 
 def _step(bvh: BVH, st: _Lanes, any_hit: bool) -> _Lanes:
@@ -211,12 +217,10 @@ def _step(bvh: BVH, st: _Lanes, any_hit: bool) -> _Lanes:
         axis=1,
     )
     stack = jax.vmap(jax.lax.dynamic_update_slice)(st.stack, slots, jnp.maximum(st.sp, 1)[:, None])
-    hit, t_tri, b1, b2, last = _triangle_test(bvh, item, st.ray, st.t)
+    hit, t_tri, last = _triangle_test(bvh, item, st.ray, st.t)
     closer = is_leaf & hit
     t = jnp.where(closer, t_tri, st.t)
     code = jnp.where(closer, item, st.code)
-    b1 = jnp.where(closer, b1, st.b1)
-    b2 = jnp.where(closer, b2, st.b2)
     descend = num_hit > 0
     next_tri = is_leaf & ~last
     popped = stack[lanes, jnp.maximum(st.sp - 1, 0)]
@@ -228,7 +232,7 @@ def _step(bvh: BVH, st: _Lanes, any_hit: bool) -> _Lanes:
     sp = jnp.where(descend, st.sp + num_hit - 1, jnp.where(pop, st.sp - 1, st.sp))
     if any_hit:
         cur = jnp.where(closer, _DONE, cur)
-    return st._replace(t=t, code=code, b1=b1, b2=b2, cur=cur, sp=sp, stack=stack)
+    return st._replace(t=t, code=code, cur=cur, sp=sp, stack=stack)
 
 
 def stack_capacity(bvh: BVH) -> int:
@@ -240,75 +244,110 @@ def stack_capacity(bvh: BVH) -> int:
     return (bvh.width - 1) * (bvh.depth + 1) + 2
 
 
-DENSE_UNROLL = 32
-"""Meshes of at most this many triangles are tested in one unrolled block, without a loop."""
-
 DENSE_GROUP = 8
-"""Triangles tested per iteration of the dense loop over larger meshes (unrolled)."""
+"""Triangles tested per iteration of the dense loop (unrolled in its body)."""
 
 DENSE_TILE = 4096
 """Rays per tile of the dense loop (a tile's ray constants stay in cache)."""
 
 
-def _trace_dense(bvh: BVH, origins, directions, t_max):
-    """Closest hit in `(0, t_max)` against every triangle: `(t, code, b1, b2)` like `_trace`.
+def _opaque(count: int, anchor):
+    """`count` as a value the compiler cannot see: a loop bound XLA will not unroll.
 
-    `t* = min_r t_r` over the rows `r` of `tri_data` (the same watertight test as the
-    tree walk), as a loop over groups of `DENSE_GROUP` rows carrying `(t, code)` per
-    ray; then the winner's barycentrics by one more test. The rows are padded to whole
-    groups with degenerate (all-zero) triangles, which no ray hits, and the rays to
-    whole tiles with rays of `t_max = 0`.
+    XLA inlines a loop of one iteration and unrolls short ones (a loop over 2-4 blocks
+    of 32 tests ran 30x slower and compiled for 13 s), so a loop whose trip count
+    depends on the mesh would change its code, speed and compile time with the count.
+    `anchor` is a runtime integer array whose first element is `>= 0` (a ray's axis).
     """
-    n = origins.shape[0]
-    # At least two tiles: XLA inlines a loop of one iteration, and the unrolled tests
-    # fused with their surroundings compiled 6x slower (22 s in a path tracer).
-    tile = min(DENSE_TILE, -(-n // 2))
-    pad = -n % tile
-    origins, directions = (
-        jnp.pad(a, ((0, pad), (0, 0)), mode="edge") for a in (origins, directions)
-    )
-    t_max = jnp.pad(t_max, (0, pad))
-    rows = bvh.tri_data
+    return jnp.int32(count) + jnp.minimum(jnp.ravel(anchor)[0], 0).astype(jnp.int32)
+
+
+def _dense_code(rows, ray: _Rays, t_max):
+    """Row of each ray's closest hit in `(0, t_max)` among `rows` of `tri_data`, `-1` none.
+
+    `argmin_r t_r` by the watertight test, ties to the first row: a loop over tiles of
+    `DENSE_TILE` rays, in each a loop over groups of `DENSE_GROUP` rows unrolled in its
+    body, then the `count mod DENSE_GROUP` remaining rows unrolled. Both loops have
+    opaque trip counts, so the cost grows with the row count in steps of one row and
+    the code does not change with it. A group carries only the row of the closest hit
+    so far and starts from its `t`, tested again: a second output `t` would be a second
+    fusion redoing the group's tests, where now one fusion keeps the running minimum
+    and the tile's ray constants in registers.
+    """
+    n = t_max.shape[0]
     count = rows.shape[0]
-    # Unrolled in registers at once where it fits; a loop over blocks of 32 ran 30x slower
-    # (XLA unrolls short loops: the 96-test chain spilled, and compiled for 13 s).
-    group = count if count <= DENSE_UNROLL else DENSE_GROUP
-    rows = jnp.pad(rows, ((0, -count % group), (0, 0)))
-    groups = rows.reshape(-1, group, rows.shape[1])
-    ray = materialize(
-        _ray_constants(*(origins[:, k] for k in range(3)), *(directions[:, k] for k in range(3))),
-        bvh.prim_index,
-    )
+    num_groups = count // DENSE_GROUP
+    tile = min(DENSE_TILE, n)
+    num_tiles = -(-n // tile)
+    pad = num_tiles * tile - n
+    # Padded rays have t_max = 0 and hit nothing.
+    ray = _Rays(*(jnp.pad(a, (0, pad), mode="edge") for a in ray))
+    t_max = jnp.pad(t_max, (0, pad))
 
-    def closest(tile_rays):
-        ray, t = tile_rays
+    def closest(i, out):
+        tile_ray = _Rays(*(jax.lax.dynamic_slice_in_dim(a, i * tile, tile) for a in ray))
+        tile_t_max = jax.lax.dynamic_slice_in_dim(t_max, i * tile, tile)
 
-        def test_group(g, carry):
-            t, code = carry
-            for k in range(group):
-                hit, t_row, _, _ = _test_row(groups[g, k], ray, t)
+        def tests(code, first, block):
+            """`code` after testing the rows `block` (numbered from `first`) in order."""
+            # Gathered apart from the tests (a gather in their fusion keeps it from vectorizing).
+            best = _once(lambda: _soa(rows[jnp.maximum(code, 0)]), tile_ray.kz)
+            _, t_best, _, _ = _test_row(best, tile_ray, jnp.inf)
+            t = jnp.where(code >= 0, t_best, tile_t_max)
+            for k in range(block.shape[0]):
+                hit, t_row, _, _ = _test_row(block[k], tile_ray, t)
                 t = jnp.where(hit, t_row, t)
-                code = jnp.where(hit, g * group + k, code)
-            return t, code
+                code = jnp.where(hit, first + k, code)
+            return code
 
-        start = (t, jnp.full(t.shape, -1, jnp.int32))
-        if groups.shape[0] == 1:
-            return test_group(0, start)[1]
-        return jax.lax.fori_loop(0, groups.shape[0], test_group, start)[1]
+        def group(g, code):
+            block = jax.lax.dynamic_slice_in_dim(rows, g * DENSE_GROUP, DENSE_GROUP)
+            return tests(code, g * DENSE_GROUP, block)
 
-    # Only the row leaves the loop: an output `t` would be a second fusion redoing the tests.
-    tiles = jax.tree.map(lambda a: a.reshape(-1, tile), (ray, t_max))
-    code = jax.lax.map(closest, tiles).reshape(-1)[:n]
-    ray = _Rays(*(a[:n] for a in ray))
-    winner = materialize(_soa(rows[jnp.maximum(code, 0)]), ray.kz)
-    _, t, b1, b2 = _test_row(winner, ray, jnp.full(n, jnp.inf))
+        code = jnp.full(tile, -1, jnp.int32)
+        if num_groups:
+            code = jax.lax.fori_loop(0, _opaque(num_groups, ray.kz), group, code)
+        if count > num_groups * DENSE_GROUP:
+            code = tests(code, num_groups * DENSE_GROUP, rows[num_groups * DENSE_GROUP :])
+        return jax.lax.dynamic_update_slice_in_dim(out, code, i * tile, 0)
+
+    code = jnp.full(num_tiles * tile, -1, jnp.int32)
+    code = jax.lax.fori_loop(0, _opaque(num_tiles, ray.kz), closest, code)
+    return code[:n]
+
+
+def _winner(rows, code, ray: _Rays):
+    """`(t, b1, b2)` of each ray's hit on row `code` of `rows` (`inf, 0, 0` where `-1`).
+
+    One more watertight test of the winning row, materialized (each consumer of the
+    results would otherwise redo it).
+    """
+    winner = _once(lambda: _soa(rows[jnp.maximum(code, 0)]), ray.kz)
+    _, t, b1, b2 = _test_row(winner, ray, jnp.full(code.shape, jnp.inf))
     hit = code >= 0
-    # Materialized: each consumer of the results would otherwise redo the test.
-    t, b1, b2 = materialize(
+    return materialize(
         jnp.stack([jnp.where(hit, t, jnp.inf), jnp.where(hit, b1, 0.0), jnp.where(hit, b2, 0.0)]),
         ray.kz,
     )
-    return t, code, b1, b2
+
+
+def _meets_box(box, ray: _Rays, t_max):
+    """Whether each ray's segment `(0, t_max)` meets `box` (`(2, 3)`: lo, hi).
+
+    The slab test of the walk's nodes (conservative, monotone in the box): a ray that
+    misses the box misses every node and triangle inside it.
+    """
+    origin = (ray.ox, ray.oy, ray.oz)
+    inverse = (ray.ix, ray.iy, ray.iz)
+    near, far = [], []
+    for k in range(3):
+        a = (box[0, k] - origin[k]) * inverse[k]
+        b = (box[1, k] - origin[k]) * inverse[k]
+        near.append(jnp.minimum(a, b))
+        far.append(jnp.maximum(a, b))
+    t_near = jnp.maximum(jnp.maximum(near[0], near[1]), jnp.maximum(near[2], 0.0))
+    t_far = jnp.minimum(jnp.minimum(far[0], far[1]), far[2]) * _FAR_SCALE
+    return t_near <= jnp.minimum(t_far, t_max)
 
 
 def _test_row(row, ray: _Rays, t_max):
@@ -328,15 +367,55 @@ def _test_row(row, ray: _Rays, t_max):
 
 
 def _trace(bvh: BVH, origins, directions, t_max, *, any_hit: bool, pool: int, refill_every: int):
+    """`(t, code, b1, b2)` of each ray's closest hit (`code`: row of `tri_data`, -1 none).
+
+    The large triangles (all of a dense mesh) are tested densely first; the rays whose
+    segment up to that hit meets the walked subtree's box then walk it. With `any_hit`,
+    `code >= 0` says some hit was found and `b1, b2` are `None`.
+    """
     # The rays' producers (e.g. the origin offset of a spawned ray) would otherwise be
     # recomputed once per coordinate below.
     origins, directions, t_max = materialize((origins, directions, t_max), bvh.prim_index)
-    if bvh.dense:
-        # The closest hit answers the any-hit query too (no early exit to gain densely).
-        return _trace_dense(bvh, origins, directions, t_max)
+    n = origins.shape[0]
+    ray = materialize(
+        _ray_constants(*(origins[:, k] for k in range(3)), *(directions[:, k] for k in range(3))),
+        bvh.prim_index,
+    )
+    t, code = t_max, jnp.full(n, -1, jnp.int32)
+    if bvh.num_large:
+        code = _dense_code(bvh.tri_data[: bvh.num_large], ray, t_max)
+        if bvh.dense:  # the closest hit answers the any-hit query too
+            t, b1, b2 = _winner(bvh.tri_data, code, ray)
+            return t, code, b1, b2
+        t = _winner(bvh.tri_data, code, ray)[0]
+        t = jnp.where(code >= 0, t, t_max)
+    need = _meets_box(bvh.walk_box, ray, t)
+    if any_hit:
+        need = need & (code < 0)
+    t, code = _walk(bvh, origins, directions, t, code, need, any_hit, pool, refill_every)
+    if any_hit:
+        return t, code, None, None
+    _, b1, b2 = _winner(bvh.tri_data, code, ray)
+    return t, code, b1, b2
+
+
+def _walk(bvh: BVH, origins, directions, t, code, need, any_hit, pool, refill_every):
+    """`(t, code)` after the rays marked `need` walk the tree from `bvh.walk_root`.
+
+    The walking rays are listed first (`order`), and a pool of `pool` lanes takes them in
+    that order: every `refill_every` steps finished lanes write their results and load
+    the next rays. A ray's result depends on it alone, not on the other rays.
+    """
     n = origins.shape[0]
     pool = max(1, min(pool, n))
     capacity = stack_capacity(bvh)
+    count = jnp.sum(need, dtype=jnp.int32)
+    rank = jnp.cumsum(need, dtype=jnp.int32) - 1
+    order = (
+        jnp.full(n, n, jnp.int32)
+        .at[jnp.where(need, rank, n)]
+        .set(jnp.arange(n, dtype=jnp.int32), mode="drop")
+    )
     soa = (
         origins[:, 0],
         origins[:, 1],
@@ -344,73 +423,65 @@ def _trace(bvh: BVH, origins, directions, t_max, *, any_hit: bool, pool: int, re
         directions[:, 0],
         directions[:, 1],
         directions[:, 2],
-        t_max,
+        t,
+        code,
     )
 
     def load(rid):
-        safe = jnp.minimum(rid, n - 1)
-        ox, oy, oz, dx, dy, dz, tm = (a[safe] for a in soa)
-        return _ray_constants(ox, oy, oz, dx, dy, dz), tm
+        ray_id = order[jnp.minimum(rid, n - 1)]
+        safe = jnp.minimum(ray_id, n - 1)
+        ox, oy, oz, dx, dy, dz, tm, c = (a[safe] for a in soa)
+        return _ray_constants(ox, oy, oz, dx, dy, dz), tm, c, ray_id
 
-    rid0 = jnp.arange(pool, dtype=jnp.int32)
-    ray0, tm0 = load(rid0)
-    stack0 = jnp.zeros((pool, capacity), jnp.int32).at[:, 0].set(_DONE)
+    lane = jnp.arange(pool, dtype=jnp.int32)
+    live = lane < count
+    ray0, tm0, code0, _ = load(lane)
     lanes0 = _Lanes(
-        rid=rid0,
+        rid=jnp.where(live, lane, n),
         ray=ray0,
         t=tm0,
-        code=jnp.full(pool, -1, jnp.int32),
-        b1=jnp.zeros(pool),
-        b2=jnp.zeros(pool),
-        cur=jnp.zeros(pool, jnp.int32),
+        code=code0,
+        cur=jnp.where(live, bvh.walk_root, _DONE),
         sp=jnp.ones(pool, jnp.int32),
-        stack=stack0,
-    )
-    out0 = (
-        jnp.full(n, jnp.inf),
-        jnp.full(n, -1, jnp.int32),
-        jnp.zeros(n),
-        jnp.zeros(n),
+        stack=jnp.zeros((pool, capacity), jnp.int32).at[:, 0].set(_DONE),
     )
 
     def refill(st: _Lanes, next_rid, out):
         finished = (st.cur == _DONE) & (st.rid < n)
-        dst = jnp.where(finished, st.rid, n)
+        dst = jnp.where(finished, order[jnp.minimum(st.rid, n - 1)], n)
         out = tuple(
-            o.at[dst].set(v, mode="drop")
-            for o, v in zip(out, (st.t, st.code, st.b1, st.b2), strict=True)
+            o.at[dst].set(v, mode="drop") for o, v in zip(out, (st.t, st.code), strict=True)
         )
         rank = jnp.cumsum(finished) - 1
         new_rid = jnp.where(finished, next_rid + rank, st.rid).astype(jnp.int32)
-        new_rid = jnp.where(finished & (new_rid >= n), n, new_rid)
+        new_rid = jnp.where(finished & (new_rid >= count), n, new_rid)
         fresh = finished & (new_rid < n)
-        ray, tm = load(new_rid)
+        ray, tm, c, _ = load(new_rid)
         ray = _Rays(*(jnp.where(fresh, a, b) for a, b in zip(ray, st.ray, strict=True)))
         st = _Lanes(
             rid=new_rid,
             ray=ray,
             t=jnp.where(fresh, tm, st.t),
-            code=jnp.where(fresh, -1, st.code),
-            b1=jnp.where(fresh, 0.0, st.b1),
-            b2=jnp.where(fresh, 0.0, st.b2),
-            cur=jnp.where(fresh, 0, st.cur),
+            code=jnp.where(fresh, c, st.code),
+            cur=jnp.where(fresh, bvh.walk_root, st.cur),
             sp=jnp.where(fresh, 1, st.sp),
             stack=st.stack,
         )
-        next_rid = jnp.minimum(next_rid + jnp.sum(finished), n)
+        next_rid = jnp.minimum(next_rid + jnp.sum(finished), count)
         return st, next_rid, out
 
     def cond(carry):
         st, next_rid, _ = carry
-        return (next_rid < n) | jnp.any(st.rid < n)
+        return (next_rid < count) | jnp.any(st.rid < n)
 
     def body(carry):
         st, next_rid, out = carry
         st = jax.lax.fori_loop(0, refill_every, lambda _, s: _step(bvh, s, any_hit), st)
         return refill(st, next_rid, out)
 
-    _, _, out = jax.lax.while_loop(cond, body, (lanes0, jnp.int32(pool), out0))
-    return out
+    start = (lanes0, jnp.minimum(count, pool), (t, code))
+    _, _, (t, code) = jax.lax.while_loop(cond, body, start)
+    return t, code
 
 
 def _as_rays(origins, directions):
