@@ -235,6 +235,21 @@ def _step(bvh: BVH, st: _Lanes, any_hit: bool) -> _Lanes:
     return st._replace(t=t, code=code, cur=cur, sp=sp, stack=stack)
 
 
+MIN_LANES = 64
+"""Fewest lanes `lanes_for` gives a batch (fewer cost more steps than they save)."""
+
+
+def lanes_for(n: int) -> int:
+    """Lanes for a batch of `n` rays: `max(MIN_LANES, n // 32)` (at most `pool`).
+
+    The walk runs until its slowest ray is done, every step costing all lanes: a
+    small batch in many lanes is mostly idle lanes. The path tracer's calls of 8,192
+    rays (some 1,600 walking the sphere in the Cornell box) ran 2.7x the paths/s with
+    256 lanes as with 2,048; a million rays, within 4 % for 256-2,048 lanes.
+    """
+    return max(MIN_LANES, n // 32)
+
+
 def stack_capacity(bvh: BVH) -> int:
     """Entries of a lane's stack: the sentinel, `W - 1` per level, and one push window.
 
@@ -263,7 +278,7 @@ def _opaque(count: int, anchor):
 
 
 def _dense_code(rows, ray: _Rays, t_max):
-    """Row of each ray's closest hit in `(0, t_max)` among `rows` of `tri_data`, `-1` none.
+    """`(code, t)`: row of each ray's closest hit in `(0, t_max)` among `rows` (`-1`, `t_max`).
 
     `argmin_r t_r` by the watertight test, ties to the first row: a loop over tiles of
     `DENSE_TILE` rays, in each a loop over groups of `DENSE_GROUP` rows unrolled in its
@@ -288,12 +303,16 @@ def _dense_code(rows, ray: _Rays, t_max):
         tile_ray = _Rays(*(jax.lax.dynamic_slice_in_dim(a, i * tile, tile) for a in ray))
         tile_t_max = jax.lax.dynamic_slice_in_dim(t_max, i * tile, tile)
 
-        def tests(code, first, block):
-            """`code` after testing the rows `block` (numbered from `first`) in order."""
+        def t_of(code):
+            """The `t` of each ray's hit on row `code` (`t_max` where `-1`), tested again."""
             # Gathered apart from the tests (a gather in their fusion keeps it from vectorizing).
             best = _once(lambda: _soa(rows[jnp.maximum(code, 0)]), tile_ray.kz)
             _, t_best, _, _ = _test_row(best, tile_ray, jnp.inf)
-            t = jnp.where(code >= 0, t_best, tile_t_max)
+            return jnp.where(code >= 0, t_best, tile_t_max)
+
+        def tests(code, first, block):
+            """`code` after testing the rows `block` (numbered from `first`) in order."""
+            t = t_of(code)
             for k in range(block.shape[0]):
                 hit, t_row, _, _ = _test_row(block[k], tile_ray, t)
                 t = jnp.where(hit, t_row, t)
@@ -309,11 +328,14 @@ def _dense_code(rows, ray: _Rays, t_max):
             code = jax.lax.fori_loop(0, _opaque(num_groups, ray.kz), group, code)
         if count > num_groups * DENSE_GROUP:
             code = tests(code, num_groups * DENSE_GROUP, rows[num_groups * DENSE_GROUP :])
-        return jax.lax.dynamic_update_slice_in_dim(out, code, i * tile, 0)
+        return tuple(
+            jax.lax.dynamic_update_slice_in_dim(o, x, i * tile, 0)
+            for o, x in zip(out, (code, t_of(code)), strict=True)
+        )
 
-    code = jnp.full(num_tiles * tile, -1, jnp.int32)
-    code = jax.lax.fori_loop(0, _opaque(num_tiles, ray.kz), closest, code)
-    return code[:n]
+    out = (jnp.full(num_tiles * tile, -1, jnp.int32), jnp.zeros(num_tiles * tile))
+    code, t = jax.lax.fori_loop(0, _opaque(num_tiles, ray.kz), closest, out)
+    return code[:n], t[:n]
 
 
 def _winner(rows, code, ray: _Rays):
@@ -383,12 +405,10 @@ def _trace(bvh: BVH, origins, directions, t_max, *, any_hit: bool, pool: int, re
     )
     t, code = t_max, jnp.full(n, -1, jnp.int32)
     if bvh.num_large:
-        code = _dense_code(bvh.tri_data[: bvh.num_large], ray, t_max)
+        code, t = _dense_code(bvh.tri_data[: bvh.num_large], ray, t_max)
         if bvh.dense:  # the closest hit answers the any-hit query too
             t, b1, b2 = _winner(bvh.tri_data, code, ray)
             return t, code, b1, b2
-        t = _winner(bvh.tri_data, code, ray)[0]
-        t = jnp.where(code >= 0, t, t_max)
     need = _meets_box(bvh.walk_box, ray, t)
     if any_hit:
         need = need & (code < 0)
@@ -407,7 +427,7 @@ def _walk(bvh: BVH, origins, directions, t, code, need, any_hit, pool, refill_ev
     the next rays. A ray's result depends on it alone, not on the other rays.
     """
     n = origins.shape[0]
-    pool = max(1, min(pool, n))
+    pool = max(1, min(pool, lanes_for(n), n))
     capacity = stack_capacity(bvh)
     count = jnp.sum(need, dtype=jnp.int32)
     rank = jnp.cumsum(need, dtype=jnp.int32) - 1
@@ -580,7 +600,8 @@ def intersect(
 
     - `bvh`: from `build_bvh`.
     - `origins`, `directions`: `(n, 3)` rays.
-    - `pool`: lanes traced at once (persistent threads).
+    - `pool`: most lanes traced at once (persistent threads); a batch of `n` rays
+      uses `min(pool, lanes_for(n))`.
     - `refill_every`: traversal steps between two refills of finished lanes.
 
     **Returns:**
