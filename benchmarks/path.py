@@ -2,6 +2,7 @@ r"""Path tracing throughput and equal-time error: mcrender's `PathTracer` vs Mit
 
     python benchmarks/path.py [--quick] [--out results/] [--size 256] [--spp 4]
         [--mitsuba-spp 16] [--rounds 3] [--equal-time 30] [--ref-spp 4096]
+        [--scene cornell|cornell_sphere]
 
 Needs Mitsuba 3 (a benchmark dependency, not a package one):
 
@@ -10,7 +11,10 @@ Needs Mitsuba 3 (a benchmark dependency, not a package one):
 
 The scene is `mcrender.scenes.cornell_box` at `--size`², max depth 8 (Mitsuba's
 convention in both: 8 path segments), converted for Mitsuba by `benchmarks/_mitsuba.py`
-and validated against it by `benchmarks/validate_mitsuba.py`. The renderers are
+and validated against it by `benchmarks/validate_mitsuba.py`; `--scene cornell_sphere`
+puts an 81,920-triangle geodesic sphere (`SPHERE_SUBDIVISIONS`) of the same white on its
+floor, so that mcrender walks its BVH (the box's 32 triangles are tested densely ahead of
+the walk). The renderers are
 
 - mcrender `PathTracer(strategy="mis")` (NEE + BSDF sampling, power heuristic) and
   `PathTracer(strategy="implicit")` (BSDF sampling only), jitted by XLA on the CPU, on one
@@ -75,6 +79,33 @@ RR_DEPTH = 3
 
 MITSUBA_CHUNK_SPP = 16
 """Mitsuba renders at most this many spp per call (bounds its wavefront's memory)."""
+
+SPHERE_SUBDIVISIONS = 64
+"""`--scene cornell_sphere`: a geodesic sphere of `20 * 64**2 = 81,920` triangles."""
+
+
+def cornell_sphere(resolution: tuple[int, int]):
+    """The Cornell box with a sphere of radius 0.1 m resting on its floor (front left).
+
+    The sphere (flat-shaded triangles, the box's white Lambert) is centered at
+    `(0.42, 0.1, 0.13)` m, clear of both blocks and of the walls.
+    """
+    from mcrender.bsdf import Lambert
+    from mcrender.geometry.meshes import geodesic_sphere
+    from mcrender.scene import Mesh
+    from mcrender.scenes import CORNELL_REFLECTANCE
+
+    v, f = geodesic_sphere(SPHERE_SUBDIVISIONS)
+    sphere = Mesh(
+        0.1 * v + np.array([0.42, 0.1, 0.13]),
+        f,
+        material=Lambert(np.asarray(CORNELL_REFLECTANCE["white"])),
+        name="sphere",
+    )
+    return cornell_box(resolution, extra_meshes=[sphere])
+
+
+SCENES = {"cornell": cornell_box, "cornell_sphere": cornell_sphere}
 
 
 def mcrender_tracer(strategy: str, roulette: bool) -> PathTracer:
@@ -216,6 +247,7 @@ def parse_args(argv):
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("results"))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--size", type=int, default=256, help="image width = height")
+    parser.add_argument("--scene", choices=sorted(SCENES), default="cornell")
     parser.add_argument("--spp", type=int, default=4, help="mcrender spp of the timed renders")
     parser.add_argument("--mitsuba-spp", type=int, default=16, help="Mitsuba spp, timed renders")
     parser.add_argument("--rounds", type=int, default=3, help="interleaved timing rounds")
@@ -241,10 +273,10 @@ def main(argv=None) -> list[dict]:
     args = parse_args(argv)
     devices = use_cpu_cores(args.cpu_devices)  # before JAX's first operation
     mi = _mitsuba.setup()
-    scene = cornell_box((args.size, args.size))
+    scene = SCENES[args.scene]((args.size, args.size))
     cpu = jax.devices()[0].device_kind
     print(
-        f"{datetime.date.today()}  Cornell box {args.size}x{args.size}, max depth {MAX_DEPTH}; "
+        f"{datetime.date.today()}  {args.scene} {args.size}x{args.size}, max depth {MAX_DEPTH}; "
         f"mcrender on jax {jax.__version__} {cpu} x {devices} devices; "
         f"Mitsuba {mi.__version__} {_mitsuba.VARIANT}"
     )

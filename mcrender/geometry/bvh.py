@@ -50,11 +50,12 @@ HYBRID_COST = 20.0
 MAX_LARGE_TRIANGLES = 64
 """Most triangles tested densely ahead of the tree walk (`build_bvh(large=...)`)."""
 
-DENSE_TRIANGLES = 64
+DENSE_TRIANGLES = 384
 """Meshes of at most this many triangles are traversed densely by default (`build_bvh`):
-testing a ray against every triangle of a small mesh, in registers, beats walking the
-tree (random soups, one core: 2-5x up to 32 triangles, tested in one unrolled block;
-1.2-1.5x at 48, 1.1-1.2x at 64, even at 96-128; benchmarks/RESULTS.md).
+testing a ray against every triangle (in a loop whose cost grows by one test per
+triangle) beats walking the tree up to about this count (random soups, one core, 8k
+and 131k incoherent rays: dense/tree 1.7x at 64, 1.5x at 128, 1.2-1.4x at 256, 1.0x
+at 384, 0.8x at 512; benchmarks/RESULTS.md), so the switch costs no throughput.
 """
 
 

@@ -177,6 +177,7 @@ def _triangle_test(bvh: BVH, item, ray: _Rays, t_max):
     return t < jnp.inf, t, flags >= 2.0
 
 
+@jax.named_scope("step")
 def _step(bvh: BVH, st: _Lanes, any_hit: bool) -> _Lanes:
     """One unit of work per lane: visit the current node or test one triangle of a leaf."""
     pool = st.cur.shape[0]
@@ -277,6 +278,7 @@ def _opaque(count: int, anchor):
     return jnp.int32(count) + jnp.minimum(jnp.ravel(anchor)[0], 0).astype(jnp.int32)
 
 
+@jax.named_scope("dense")
 def _dense_code(rows, ray: _Rays, t_max):
     """`(code, t)`: row of each ray's closest hit in `(0, t_max)` among `rows` (`-1`, `t_max`).
 
@@ -338,6 +340,7 @@ def _dense_code(rows, ray: _Rays, t_max):
     return code[:n], t[:n]
 
 
+@jax.named_scope("winner")
 def _winner(rows, code, ray: _Rays):
     """`(t, b1, b2)` of each ray's hit on row `code` of `rows` (`inf, 0, 0` where `-1`).
 
@@ -419,6 +422,7 @@ def _trace(bvh: BVH, origins, directions, t_max, *, any_hit: bool, pool: int, re
     return t, code, b1, b2
 
 
+@jax.named_scope("walk")
 def _walk(bvh: BVH, origins, directions, t, code, need, any_hit, pool, refill_every):
     """`(t, code)` after the rays marked `need` walk the tree from `bvh.walk_root`.
 
