@@ -4,9 +4,10 @@ Benchmark-only dependencies (not dependencies of the package):
 `pip install embreex rtree` (embreex: Intel Embree's Python binding; rtree: needed by
 trimesh.ray.ray_triangle.RayMeshIntersector).
 
-    python benchmarks/rays.py [--rays N] [--quick]
+    python benchmarks/rays.py [--rays N] [--quick] [--clock wall|cpu] [--skip-path]
 
-For each scene (a displaced sphere of >= 100k triangles, and the Cornell box) and
+For each scene (a displaced sphere of >= 100k triangles, the Cornell box walked and
+tested densely, and the Cornell box with an 81,920-triangle sphere on its floor) and
 each ray set (1M incoherent rays: origins uniform in the scene's bounds,
 directions uniform on the sphere; 1M primary rays of a pinhole camera looking at
 the object) it measures closest-hit rays/s of mcrender, Embree (`rtcIntersect1`
@@ -16,7 +17,11 @@ kept, so a shared, noisy machine penalizes both alike; ratios are to Embree in t
 same run. The "vmapped 1-ray calls" row traces the same rays the way the
 integrators' per-sample kernels do, `vmap(lambda o, d: intersect(bvh, o[None], d[None]))`.
 jit compile time and BVH build time (also at 1M triangles) are reported
-separately. Prints a Markdown table (copy it into benchmarks/RESULTS.md).
+separately. Then the tree walk against the dense test on random soups of 16-512
+triangles (`dense_crossover`, behind `DENSE_TRIANGLES`) and the path tracer's paths/s
+over the same counts (`path_cliff`). Prints Markdown tables (copy them into
+benchmarks/RESULTS.md). `--clock cpu` takes every rate from the process's CPU time,
+which other jobs on a shared machine disturb far less than the wall clock.
 
 For a single-core comparison (XLA splits large loops over the available cores,
 Embree's `run` is single-threaded) pin the process: `taskset -c 0 python ...`.
@@ -82,12 +87,16 @@ def camera_rays(vertices, n, fov_degrees=40.0):
     return origins.astype(np.float32), d.astype(np.float32)
 
 
+CLOCK = [time.perf_counter]
+"""The clock of every rate: wall time, or the process's CPU time (`--clock cpu`)."""
+
+
 def _best_rate(fn, n, repeats):
     best = 0.0
     for _ in range(repeats):
-        start = time.perf_counter()
+        start = CLOCK[0]()
         fn()
-        best = max(best, n / (time.perf_counter() - start))
+        best = max(best, n / (CLOCK[0]() - start))
     return best
 
 
@@ -165,7 +174,15 @@ def main():
     parser.add_argument("--rays", type=int, default=1_000_000)
     parser.add_argument("--quick", action="store_true", help="small sizes, for a smoke test")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument(
+        "--clock",
+        choices=("wall", "cpu"),
+        default="wall",
+        help="cpu: rates from the process's CPU time (steadier on a shared machine; pin it)",
+    )
+    parser.add_argument("--skip-path", action="store_true", help="no path tracer table")
     args = parser.parse_args()
+    CLOCK[0] = time.process_time if args.clock == "cpu" else time.perf_counter
     n = 65_536 if args.quick else args.rays
     repeats = 1 if args.quick else args.repeats
     trimesh_rays = 200 if args.quick else 2_000
@@ -179,11 +196,13 @@ def main():
     )
     sphere_v, sphere_f = make_displaced_sphere(72)
     cornell_name, cornell_v, cornell_f = cornell_mesh()
+    room_v, room_f = cornell_with_sphere()
     rows = []
     for name, v, f, vmapped, dense in (
         ("displaced sphere", sphere_v, sphere_f, ("incoherent",), None),
         (cornell_name, cornell_v, cornell_f, (), False),  # the tree walk, for comparison
         (cornell_name, cornell_v, cornell_f, (), None),  # dense: the default at 32 triangles
+        ("Cornell box + sphere", room_v, room_f, (), None),  # walls dense, sphere walked
     ):
         ray_sets = {"incoherent": incoherent_rays(rng, v, n), "camera": camera_rays(v, n)}
         rows += measure(
@@ -200,9 +219,9 @@ def main():
     start = time.perf_counter()
     big_v, big_f = make_displaced_sphere(big_subdivisions)
     mesh_s = time.perf_counter() - start
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     build_bvh(big_v, big_f)
-    big_build_s = time.perf_counter() - start
+    big_build_s, big_build_cpu = time.perf_counter() - start, time.process_time() - cpu
 
     print()
     print(
@@ -221,37 +240,101 @@ def main():
         )
     print()
     print(
-        f"BVH build of {len(big_f):,} triangles: {big_build_s:.1f} s "
-        f"(mesh generation {mesh_s:.1f} s)."
+        f"BVH build of {len(big_f):,} triangles: {big_build_s:.1f} s ({big_build_cpu:.1f} s "
+        f"CPU; mesh generation {mesh_s:.1f} s)."
     )
     print()
     dense_crossover(rng, n // 4, repeats)
+    if not args.skip_path:
+        print()
+        path_cliff(rng, 64 if args.quick else 128, repeats)
+
+
+SOUP_COUNTS = (16, 32, 33, 64, 65, 128, 256, 384, 385, 512)
+"""Triangle counts of `dense_crossover` and `path_cliff` (either side of the old and new
+switches: 32 unrolled, 64 and 384 dense)."""
+
+
+def random_soup(rng, count, spread=1.0, size=0.3):
+    """`count` random triangles: centers uniform in `[-spread, spread]^3`, vertices normal."""
+    centers = rng.uniform(-spread, spread, (count, 1, 3))
+    v = (centers + size * rng.normal(size=(count, 3, 3))).reshape(-1, 3).astype(np.float32)
+    return v, np.arange(3 * count, dtype=np.int32).reshape(-1, 3)
+
+
+def cornell_with_sphere() -> tuple[np.ndarray, np.ndarray]:
+    """The Cornell box with benchmarks/path.py's 81,920-triangle sphere on its floor."""
+    from mcrender.geometry.meshes import geodesic_sphere
+    from mcrender.scenes import cornell_box
+
+    box = cornell_box()
+    v, f = geodesic_sphere(64)
+    v = (0.1 * v + np.array([0.42, 0.1, 0.13])).astype(np.float32)
+    vertices = np.concatenate([np.asarray(box.vertices), v])
+    faces = np.concatenate([np.asarray(box.faces), f + len(box.vertices)]).astype(np.int32)
+    return vertices, faces
 
 
 def dense_crossover(rng, n, repeats):
     """Closest-hit Mrays/s of the dense loop vs the tree walk on random triangle soups
     (incoherent rays), the measurement behind `DENSE_TRIANGLES`."""
-    print("| triangles | tree Mrays/s | dense Mrays/s | dense / tree | dense compile s |")
-    print("|---|---|---|---|---|")
-    for count in (16, 32, 48, 64, 96, 128, 192, 256):
-        centers = rng.uniform(-1.0, 1.0, (count, 1, 3))
-        v = (centers + 0.3 * rng.normal(size=(count, 3, 3))).reshape(-1, 3).astype(np.float32)
-        f = np.arange(3 * count, dtype=np.int32).reshape(-1, 3)
+    print(
+        "| triangles | tree Mrays/s | dense Mrays/s | dense / tree | default | "
+        "compile s tree / dense |"
+    )
+    print("|---|---|---|---|---|---|")
+    for count in SOUP_COUNTS:
+        v, f = random_soup(rng, count)
         o, d = (jnp.asarray(a) for a in incoherent_rays(rng, v, n))
-        rates, compile_s = {}, 0.0
+        rates, compile_s = {}, {}
         for dense in (False, True):
             bvh = build_bvh(v, f, dense=dense)
             start = time.perf_counter()
             compiled = jax.jit(intersect).lower(bvh, o, d).compile()
-            compile_s = time.perf_counter() - start
+            compile_s[dense] = time.perf_counter() - start
             rates[dense] = _best_rate(
                 lambda: compiled(bvh, o, d).t.block_until_ready(),  # noqa: B023
                 n,
                 repeats,
             )
+        default = "dense" if build_bvh(v, f).dense else "tree"
         print(
             f"| {count} | {rates[False] / 1e6:.2f} | {rates[True] / 1e6:.2f} | "
-            f"{rates[True] / rates[False]:.2f} | {compile_s:.1f} |",
+            f"{rates[True] / rates[False]:.2f} | {default} | "
+            f"{compile_s[False]:.1f} / {compile_s[True]:.1f} |",
+            flush=True,
+        )
+
+
+def path_cliff(rng, size, repeats):
+    """Paths/s of `PathTracer("mis", max_depth=8)` on the Cornell box (32 triangles) with
+    `count - 32` small triangles floating under its ceiling, at the default traversal:
+    the path tracer's view of `dense_crossover`."""
+    from mcrender.bsdf import Lambert
+    from mcrender.integrators.path import PathTracer
+    from mcrender.render import render
+    from mcrender.scene import Mesh
+    from mcrender.scenes import cornell_box
+
+    tracer = PathTracer(strategy="mis", max_depth=8, rr=None)
+    print(f"| triangles | traversal | paths/s ({size}x{size}, 4 spp) | compile s |")
+    print("|---|---|---|---|")
+    for count in (c for c in SOUP_COUNTS if c >= 32):
+        extra = []
+        if count > 32:
+            v, f = random_soup(rng, count - 32, spread=0.1, size=0.01)
+            v = v + np.float32([0.28, 0.45, 0.28])
+            extra = [Mesh(v, f, material=Lambert(0.5), name="soup")]
+        scene = cornell_box((size, size), extra_meshes=extra)
+        first = render(scene, tracer, spp=4, key=jax.random.key(0))
+        best = 0.0
+        for r in range(repeats):
+            start = CLOCK[0]()
+            render(scene, tracer, spp=4, key=jax.random.key(r + 1))
+            best = max(best, size * size * 4 / (CLOCK[0]() - start))
+        kind = "dense" if scene.bvh.dense else f"{scene.bvh.num_large} dense + tree"
+        print(
+            f"| {count} | {kind} | {best:,.0f} | {first.compile_seconds:.1f} |",
             flush=True,
         )
 

@@ -41,8 +41,10 @@ SAMPLE = 4096
 MAX_LEAF_SIZE = 16
 """Largest allowed `max_leaf_size`."""
 
-WALK_COST = 300.0
-"""A tree walk's cost per ray in dense triangle tests (for `_large_triangles`)."""
+WALK_COST = 384.0
+"""A tree walk's cost per ray in dense triangle tests (for `_large_triangles`): walking
+a small tree costs as much as testing `DENSE_TRIANGLES` triangles densely (the measured
+crossover); walking the 100k sphere, as much as ~400 (0.9 Mrays/s, dense 256: 1.4)."""
 
 HYBRID_COST = 20.0
 """The fixed cost per ray of a dense part ahead of the walk, in dense triangle tests."""
@@ -495,11 +497,12 @@ def _large_triangles(tri_lo, tri_hi, max_count: int) -> np.ndarray:
     the tree about `WALK_COST` of them, so `k` minimizes
     `k + WALK_COST P_k (+ HYBRID_COST if k > 0)`. A room around a detailed object (the
     Cornell box and a sphere) takes the room's walls; a mesh of similar triangles, none.
-    Returns the chosen triangles' indices (largest first).
+    Returns the chosen triangles' indices (largest first) and the cost per ray in
+    triangle tests (`WALK_COST` when none are set apart).
     """
     count = min(max_count, tri_lo.shape[0] - MAX_LEAF_SIZE - 1)
     if count <= 0:
-        return np.zeros(0, np.int64)
+        return np.zeros(0, np.int64), WALK_COST
     order = _largest(_half_area(tri_lo, tri_hi), count)
     rest = np.ones(tri_lo.shape[0], bool)
     rest[order] = False
@@ -511,10 +514,11 @@ def _large_triangles(tri_lo, tri_hi, max_count: int) -> np.ndarray:
     hi = np.maximum.accumulate(hi[::-1], axis=0)[::-1]
     area = _half_area(lo, hi)
     if area[0] <= 0:
-        return np.zeros(0, np.int64)
+        return np.zeros(0, np.int64), WALK_COST
     k = np.arange(count + 1)
     cost = k + WALK_COST * area / area[0] + np.where(k > 0, HYBRID_COST, 0.0)
-    return order[: int(np.argmin(cost))]
+    best = int(np.argmin(cost))
+    return order[:best], float(cost[best])
 
 
 def _build_parts(tri_lo, tri_hi, large, num_bins, max_leaf, traversal_cost, split):
@@ -578,8 +582,10 @@ def build_bvh(
     - `split`: `"sah"`, or `"median"` (the binned split nearest the median of the
       widest centroid axis, leaves only at `max_leaf_size`; for comparison).
     - `dense`: test every ray against every triangle rather than traverse the tree
-      (`True`, `False`, or `None`: dense for at most `DENSE_TRIANGLES` triangles, where
-      it is the faster of the two; `benchmarks/RESULTS.md`). Either gives the same hits.
+      (`True`, `False`, or `None`: dense for at most `DENSE_TRIANGLES` triangles unless
+      the walk with its large triangles set apart (`dense_large`) is estimated
+      cheaper, e.g. a room with a small cluster of triangles; `benchmarks/RESULTS.md`).
+      Either gives the same hits.
     - `dense_large`: for a tree walk, the number of largest triangles (by box area) that
       every ray tests densely first; the walk then covers the rest, and only rays whose
       segment meets the rest's box walk it (`None`: chosen by cost, e.g. the walls of a
@@ -611,16 +617,24 @@ def build_bvh(
             f"`dense_large` must be None or in [0, {MAX_LARGE_TRIANGLES}] and leave more than "
             f"{MAX_LEAF_SIZE} triangles to the tree, got {dense_large} of {num_faces}."
         )
-    dense = num_faces <= DENSE_TRIANGLES if dense is None else dense
     tri = vertices[faces]  # (F, 3, 3) float32
     tri_lo = np.minimum(np.minimum(tri[:, 0], tri[:, 1]), tri[:, 2])
     tri_hi = np.maximum(np.maximum(tri[:, 0], tri[:, 1]), tri[:, 2])
+    large = np.zeros(0, np.int64)
+    if not dense and dense_large is None:
+        large, walk_cost = _large_triangles(tri_lo, tri_hi, MAX_LARGE_TRIANGLES)
+        # Densely up to the measured crossover, unless setting the large triangles
+        # apart makes the walk cheaper still.
+        dense = (
+            dense is None
+            and num_faces <= DENSE_TRIANGLES
+            and (large.size == 0 or num_faces <= walk_cost)
+        )
+    elif not dense:
+        large = _largest(_half_area(tri_lo, tri_hi), dense_large)
+    dense = bool(dense)
     if dense:
         large = np.zeros(0, np.int64)
-    elif dense_large is None:
-        large = _large_triangles(tri_lo, tri_hi, MAX_LARGE_TRIANGLES)
-    else:
-        large = _largest(_half_area(tri_lo, tri_hi), dense_large)
     if large.size:
         perm, start, count, left, right, lo, hi, levels = _build_parts(
             tri_lo, tri_hi, large, num_bins, max_leaf_size, traversal_cost, split
