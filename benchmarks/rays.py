@@ -332,7 +332,8 @@ def path_cliff(rng, size, repeats):
             start = CLOCK[0]()
             render(scene, tracer, spp=4, key=jax.random.key(r + 1))
             best = max(best, size * size * 4 / (CLOCK[0]() - start))
-        kind = "dense" if scene.bvh.dense else f"{scene.bvh.num_large} dense + tree"
+        large = getattr(scene.bvh, "num_large", 0)
+        kind = "dense" if scene.bvh.dense else f"{large} dense + tree" if large else "tree"
         print(
             f"| {count} | {kind} | {best:,.0f} | {first.compile_seconds:.1f} |",
             flush=True,
