@@ -6,7 +6,8 @@ The public API, re-exported explicitly. Modules by layer:
 - tools: `mc` (estimators and their error), `stats` (chi-square and mean tests);
 - scene queries: `geometry` (BVH), `scene`, `emitters`, `camera`, `scenes`;
 - estimators: `integrators`, and `render` to average them into images; `image` output;
-- fitting: `inverse` (losses, optimistix fits of materials to images and to BRDF data).
+- fitting: `parameters` (a scene's differentiable parameters by name), `inverse`
+  (losses; fits of materials to images and to BRDF data).
 """
 
 from mcrender import (
@@ -19,6 +20,7 @@ from mcrender import (
     integrators,
     inverse,
     mc,
+    parameters,
     rng,
     scenes,
     stats,
@@ -47,6 +49,7 @@ __all__ = [
     "inverse",
     "load",
     "mc",
+    "parameters",
     "render",
     "render_progressive",
     "rng",

@@ -26,9 +26,11 @@ values at construction and is a constant of the estimator (gradients do not flow
 through the choice, which keeps the gradient unbiased).
 
 !!! warning
-    After changing radiances (e.g. with `eqx.tree_at`), the selection probabilities
-    still follow the old powers. That is unbiased as long as no light that now emits
-    had zero power before; `Emitters.rebuild_selection()` refreshes them.
+    After changing radiances with `eqx.tree_at`, the selection probabilities still
+    follow the old powers. That is unbiased as long as no light that now emits had zero
+    power before; `Emitters.rebuild_selection()` refreshes them. Set radiances with
+    `mcrender.parameters.set`, which rebuilds them (except on a scene with frozen
+    sampling, where keeping them keeps fixed-key renders smooth; `mcrender.parameters`).
 """
 
 import dataclasses

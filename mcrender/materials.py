@@ -44,6 +44,14 @@ class MaterialTable(eqx.Module):
     finite difference in `bsdfs` with the same key changes only the evaluated `f`: the
     function whose derivative the gradient is (gradient checks use it).
 
+    **Tied materials.** Materials built from the *same* BSDF object (one `Lambert`
+    passed for a wall and for an emissive panel: `Scene.from_meshes` keeps meshes with
+    different emission apart, as materials of their own) share their parameters:
+    `ties[k]` is the first material with material `k`'s BSDF object (`k` itself when it
+    shares none). `mcrender.parameters` reads and writes a tied group as one parameter
+    (`parameters.tie` ties more). The BSDFs stay separate pytree leaves, so a gradient
+    is the sum over the group, which is the derivative with respect to the shared value.
+
     **Fields:**
 
     - `bsdfs`: tuple of `AbstractBSDF`.
@@ -51,12 +59,14 @@ class MaterialTable(eqx.Module):
     - `names`: tuple of material names (static).
     - `two_sided`: per material, whether shading flips the frame to the side of `wo`
       (static; `False` for dielectrics).
+    - `ties`: per material, the first material whose parameters it shares (static).
     """
 
     bsdfs: tuple[AbstractBSDF, ...]
     sampling: tuple[AbstractBSDF, ...] | None
     names: tuple[str, ...] = eqx.field(static=True)
     two_sided: tuple[bool, ...] = eqx.field(static=True)
+    ties: tuple[int, ...] = eqx.field(static=True)
 
     def __init__(
         self,
@@ -64,8 +74,10 @@ class MaterialTable(eqx.Module):
         names: Sequence[str] | None = None,
         two_sided: Sequence[bool] | None = None,
         sampling: Sequence[AbstractBSDF] | None = None,
+        ties: Sequence[int] | None = None,
     ):
-        """**Arguments:** `bsdfs`; optional `names`, `two_sided` flags and `sampling` BSDFs."""
+        """**Arguments:** `bsdfs`; optional `names`, `two_sided` flags, `sampling` BSDFs and
+        `ties` (default: materials sharing a BSDF object are tied)."""
         bsdfs = tuple(bsdfs)
         self.bsdfs = bsdfs
         self.sampling = None if sampling is None else tuple(sampling)
@@ -81,6 +93,7 @@ class MaterialTable(eqx.Module):
             if two_sided is not None
             else tuple(not isinstance(b, Dielectric) for b in bsdfs)
         )
+        self.ties = _ties_by_identity(bsdfs) if ties is None else _checked_ties(ties, bsdfs)
 
     def __len__(self) -> int:
         return len(self.bsdfs)
@@ -139,6 +152,33 @@ class MaterialTable(eqx.Module):
         """Whether shading flips the frame to the side of `wo` for this material."""
         flags = jnp.asarray(self.two_sided)
         return flags[jnp.clip(material_id, 0, len(self.bsdfs) - 1)]
+
+
+def _ties_by_identity(bsdfs: Sequence[AbstractBSDF]) -> tuple[int, ...]:
+    """For each material, the first material holding the same BSDF object."""
+    first: dict[int, int] = {}
+    return tuple(first.setdefault(id(b), k) for k, b in enumerate(bsdfs))
+
+
+def _checked_ties(ties: Sequence[int], bsdfs: Sequence[AbstractBSDF]) -> tuple[int, ...]:
+    """`ties` as ints, checked: one per material, each naming a group's first member."""
+    ties = tuple(int(t) for t in ties)
+    if len(ties) != len(bsdfs):
+        raise ValueError(f"`ties` must hold one int per material ({len(bsdfs)}), got {ties}.")
+    for k, t in enumerate(ties):
+        if not (0 <= t <= k and ties[t] == t):
+            raise ValueError(
+                f"`ties[{k}]` = {t} must name the first material of its group (an index "
+                f"<= {k} whose own entry is itself); got ties {ties}."
+            )
+        if _structure_key(bsdfs[k]) != _structure_key(bsdfs[t]):
+            raise ValueError(
+                f"Material {k} ({type(bsdfs[k]).__name__}) is tied to material {t} "
+                f"({type(bsdfs[t]).__name__}), but their BSDFs differ in structure (class, "
+                "static fields or parameter shapes): only BSDFs of one model can share "
+                "parameters."
+            )
+    return ties
 
 
 def _dispatch(items: Sequence[Any], material_id: Int[Array, ""], fn: Callable) -> Any:

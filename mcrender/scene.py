@@ -263,7 +263,8 @@ class Scene(eqx.Module):
 
         The light-selection probabilities are rebuilt from the new powers
         (`stop_gradient`-ed), so gradients with respect to `radiance` flow only through
-        the emitted radiance.
+        the emitted radiance. `mcrender.parameters.set(scene, {"<material>.emission": ...})`
+        is the general way to set parameters (it keeps a frozen scene's selection).
         """
         groups = self._emissive_materials()
         if material_id not in groups:
@@ -288,8 +289,9 @@ class Scene(eqx.Module):
         values, not the sampled directions or pdfs: with a fixed key, the render is a
         smooth function of the material parameters whose derivative is exactly the
         gradient `jax.grad` returns (visibility does not move). Central differences of
-        it check gradients to float rounding. (Light selection is fixed already: its
-        probabilities are arrays of the scene, rebuilt only by `with_emission`.)
+        it check gradients to float rounding. (Light selection is fixed too: its
+        probabilities are arrays of the scene, rebuilt by `with_emission`, and by
+        `mcrender.parameters.set` only on a scene whose sampling is not frozen.)
         """
         return dataclasses.replace(self, materials=self.materials.frozen())
 

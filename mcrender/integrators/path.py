@@ -98,8 +98,9 @@ from mcrender._xla import materialize
 from mcrender.frame import dot, safe_divide, to_local
 from mcrender.integrators.base import AbstractIntegrator, Sampler
 from mcrender.integrators.mis import power_heuristic
+from mcrender.parameters import differentiable_parameters
 
-__all__ = ["ADJOINTS", "RR_MODES", "STRATEGIES", "PathTracer", "differentiable_parameters"]
+__all__ = ["ADJOINTS", "RR_MODES", "STRATEGIES", "PathTracer"]
 
 STRATEGIES = ("implicit", "explicit", "mis")
 """How emission is found: BSDF sampling only, next-event estimation, or both with MIS."""
@@ -495,29 +496,6 @@ def _camera_path(origin: Vec3, direction: Vec3) -> _Path:
         depth=jnp.zeros((), jnp.int32),
         escaped=jnp.array(False),
     )
-
-
-def _emitted_radiances(scene) -> list:
-    """The emitters' radiance arrays: point intensities, area radiance, sky radiance."""
-    lights = scene.emitters
-    pairs = ((lights.point, "intensities"), (lights.area, "radiance"), (lights.sky, "radiance"))
-    return [getattr(light, name) for light, name in pairs if light is not None]
-
-
-def differentiable_parameters(scene):
-    """`(parameters, rest)`: the scene's material and emitted-radiance arrays, and the rest.
-
-    `eqx.combine(parameters, rest)` is the scene. `parameters` holds every inexact array
-    of `scene.materials` and the emitters' radiances (point intensities, area-light
-    radiance, sky radiance); the geometry, emitters' included, is held fixed
-    (visibility is not differentiated).
-    """
-    spec = jax.tree.map(lambda _: False, scene)
-    spec = eqx.tree_at(
-        lambda s: s.materials, spec, replace=jax.tree.map(eqx.is_inexact_array, scene.materials)
-    )
-    spec = eqx.tree_at(_emitted_radiances, spec, replace=[True] * len(_emitted_radiances(scene)))
-    return eqx.partition(scene, spec)
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
