@@ -397,3 +397,21 @@ def test_l2_gradient_needs_two_independent_renders(unfrozen):
     assert bias_low > 6 * standard_error(reused_low, two_high), (bias_low, two_high.mean())
     bias_high = reused_high.mean() - two_high.mean()
     assert bias_high < 0.5 * bias_low, (bias_high, bias_low)  # expected: a quarter
+
+
+def test_forward_mode_through_the_replay_adjoint_says_what_to_do():
+    """`jax.jvp`/`jax.jacfwd` through `adjoint="replay"` name the adjoint and `"autodiff"`."""
+    scene = scenes.cornell_box((4, 4))
+    red = scene.materials.names.index("left_wall")
+
+    def image(albedo, adjoint):
+        s = eqx.tree_at(lambda s: s.materials.bsdfs[red].albedo, scene, albedo)
+        integrator = PathTracer(max_depth=2, adjoint=adjoint)
+        return mcrender.render(s, integrator, spp=1, key=jax.random.key(0)).image
+
+    a = jnp.array([0.6, 0.1, 0.1])
+    for forward in (jax.jacfwd, lambda f: lambda a: jax.jvp(f, (a,), (a,))):
+        with pytest.raises(TypeError, match=r"adjoint='replay'.*adjoint='autodiff'"):
+            jax.eval_shape(forward(lambda a: image(a, "replay")), a)
+    # The same trace with the autodiff adjoint goes through.
+    assert jax.eval_shape(jax.jacfwd(lambda a: image(a, "autodiff")), a).shape == (4, 4, 3, 3)

@@ -92,6 +92,8 @@ from typing import NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+from jax.interpreters import ad
+from jax.interpreters import partial_eval as pe
 
 from mcrender._typing import RGB, Array, Bool, Int, Scalar, Vec3
 from mcrender._xla import materialize
@@ -113,6 +115,15 @@ ADJOINTS = ("autodiff", "replay")
 
 _REFILL_DIVISOR = 4
 """A wavefront iteration starts at most `lanes / _REFILL_DIVISOR` new paths."""
+
+_REPLAY_FORWARD_MODE = (
+    "PathTracer(adjoint='replay') is reverse mode only (jax.grad, jax.vjp): its path-replay "
+    "adjoint is a jax.custom_vjp, which forward mode (jax.jvp, jax.jacfwd, jax.hessian, "
+    "mcrender.inverse.fit's Gauss-Newton Jacobians) cannot go through. Use "
+    "PathTracer(adjoint='autodiff') there: forward mode keeps no per-vertex values, so the "
+    "replay's memory saving does not apply to it."
+)
+"""The error for forward mode through the replay adjoint (JAX's own does not say what to do)."""
 
 _MAX_SURVIVAL = 0.95
 """The largest roulette survival probability (Mitsuba's cap): paths always may end."""
@@ -169,8 +180,10 @@ class PathTracer(AbstractIntegrator):
       from its random numbers and differentiates one vertex at a time, memory
       independent of the depth, about one extra forward pass of time). Both give the
       same gradient up to float rounding. Forward mode (`jax.jvp`, `jax.jacfwd`) cannot
-      go through the replay adjoint's `custom_vjp` (JAX raises): use
-      `adjoint="autodiff"` there (forward mode keeps no per-vertex values anyway).
+      go through the replay adjoint's `custom_vjp`: a `TypeError` says to use
+      `adjoint="autodiff"` there (forward mode keeps no per-vertex values anyway). (Only
+      `jax.jvp` of an already jitted render meets JAX's own message: the jit traces the
+      render without seeing the tangents.)
 
     - `lanes`: paths in flight in a concrete render's wavefront (`sample_values`;
       default 8192: on the Cornell box at 256 x 256, 4 spp, 1.00/0.94/0.86 M paths/s
@@ -252,6 +265,8 @@ class PathTracer(AbstractIntegrator):
         """
         if self.adjoint == "replay":
             parameters, rest = differentiable_parameters(scene)
+            if _in_forward_mode(parameters):
+                raise TypeError(_REPLAY_FORWARD_MODE)
             return _replay_radiance(self, parameters, rest, origin, direction, time, sampler)
         path = self._trace(scene, origin, direction, time, sampler)
         return path.radiance, {"depth": path.depth, "escaped": path.escaped}
@@ -496,6 +511,22 @@ def _camera_path(origin: Vec3, direction: Vec3) -> _Path:
         depth=jnp.zeros((), jnp.int32),
         escaped=jnp.array(False),
     )
+
+
+def _in_forward_mode(tree) -> bool:
+    """Whether a leaf of `tree` carries a `jax.jvp` tangent (at trace time; through vmaps).
+
+    Reverse mode is not forward mode: JAX's linearization (`jax.grad`, `jax.vjp`) traces
+    `LinearizeTracer`s, or in older versions `JVPTracer`s whose tangents are partial-eval
+    `JaxprTracer`s; neither counts.
+    """
+    for x in jax.tree.leaves(tree):
+        while isinstance(x, jax.core.Tracer):
+            if isinstance(x, ad.JVPTracer) and not isinstance(x.tangent, ad.Zero | pe.JaxprTracer):
+                return True
+            # Inwards: a vmapped value's unbatched tracer, a linearized value's primal.
+            x = getattr(x, "val", getattr(x, "primal", None))
+    return False
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
