@@ -7,11 +7,14 @@ The public API, re-exported explicitly. Modules by layer:
 - scene queries: `geometry` (BVH), `scene`, `emitters`, `camera`, `scenes`;
 - estimators: `integrators`, and `render` to average them into images; `image` output;
 - fitting: `parameters` (a scene's differentiable parameters by name), `inverse`
-  (losses; fits of materials to images and to BRDF data).
+  (losses; fits of materials to images and to BRDF data);
+- `use_compilation_cache` (JAX's persistent compilation cache, `mcrender.cache`; also
+  turned on by the environment variable `MCRENDER_COMPILATION_CACHE`).
 """
 
 from mcrender import (
     bsdf,
+    cache,
     camera,
     emitters,
     frame,
@@ -27,6 +30,7 @@ from mcrender import (
     warp,
 )
 from mcrender import scene as scene
+from mcrender.cache import use_compilation_cache
 from mcrender.camera import Camera
 from mcrender.render import RenderResult, render, render_progressive
 from mcrender.scene import Mesh, Scene, SceneError, load
@@ -40,6 +44,7 @@ __all__ = [
     "Scene",
     "SceneError",
     "bsdf",
+    "cache",
     "camera",
     "emitters",
     "frame",
@@ -56,5 +61,8 @@ __all__ = [
     "scene",
     "scenes",
     "stats",
+    "use_compilation_cache",
     "warp",
 ]
+
+cache._from_environment()
