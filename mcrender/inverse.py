@@ -54,6 +54,7 @@ import optimistix as optx
 
 from mcrender._typing import Array, Float, PRNGKey, Scalar
 from mcrender.bsdf.base import AbstractBSDF
+from mcrender.render import RenderResult, compile_seconds
 
 __all__ = [
     "AbstractConstraint",
@@ -77,8 +78,19 @@ __all__ = [
     "unit_interval",
 ]
 
-METHODS = ("levenberg_marquardt", "gauss_newton", "bfgs", "adam")
-"""The methods of `fit`: three optimistix solvers on a fixed key, and stochastic Adam."""
+METHODS = (
+    "gauss_newton",
+    "levenberg_marquardt",
+    "fixed_key_gauss_newton",
+    "fixed_key_levenberg_marquardt",
+    "bfgs",
+    "adam",
+)
+"""The methods of `fit`: decorrelated least squares (fresh keys, unbiased; the default),
+least squares and BFGS on a fixed key (optimistix), and stochastic Adam."""
+
+DECORRELATED_METHODS = ("gauss_newton", "levenberg_marquardt")
+"""The least-squares methods whose Jacobian and residual come from independent renders."""
 
 LOSSES = ("l2", "relative_l2")
 """The image losses `fit` accepts (`l2`, `relative_l2`)."""
@@ -173,9 +185,9 @@ def decorrelated_l2(
     return jnp.mean(w * a * (2.0 * b - jax.lax.stop_gradient(b)))
 
 
-def _loss_weight(loss: str, target: Array, eps: float) -> Array | None:
+def _loss_weight(loss: str, target: np.ndarray, eps: float) -> np.ndarray | None:
     """The per-pixel weight `w` of the loss: none for `l2`, `1 / (T² + eps)` for relative."""
-    return None if loss == "l2" else 1.0 / (jnp.square(target) + eps)
+    return None if loss == "l2" else (1.0 / (np.square(target) + eps)).astype(np.float32)
 
 
 def _weighted_residuals(image: Array, target: Array, weight: Array | None) -> Array:
@@ -389,6 +401,13 @@ class _Parametrization(eqx.Module):
         u = [c.inverse(leaf) for c, leaf in zip(self.constraints, leaves, strict=True)]
         return jtu.tree_unflatten(self.treedef, u)
 
+    def from_flat(self, x: np.ndarray, shapes: tuple[tuple[int, ...], ...]):
+        """The parameters whose leaves, raveled and concatenated, are `x` (host, float32)."""
+        sizes = np.cumsum([math.prod(s) for s in shapes])[:-1]
+        parts = np.split(np.asarray(x, np.float32), sizes)
+        leaves = [jnp.asarray(v.reshape(s)) for v, s in zip(parts, shapes, strict=True)]
+        return eqx.combine(jtu.tree_unflatten(self.treedef, leaves), self.static)
+
 
 def _as_float_leaves(params):
     """Python floats and float numpy arrays become float32 jax arrays (the parameters)."""
@@ -408,7 +427,11 @@ def _leaf_names(tree) -> list[str]:
 
 
 def _parametrize(params0, constraints) -> tuple[_Parametrization, Any]:
-    """Split `params0` into float arrays and the rest; check them; the unconstrained start."""
+    """Split `params0` into float arrays and the rest; check them: `(parametrization, start)`.
+
+    `start` is the pytree of the float arrays (`parametrization.to_unconstrained(start)`
+    is the solvers' start in `u`).
+    """
     params0 = _as_float_leaves(params0)
     dynamic, static = eqx.partition(params0, eqx.is_inexact_array)
     leaves = jtu.tree_leaves(dynamic)
@@ -426,8 +449,12 @@ def _parametrize(params0, constraints) -> tuple[_Parametrization, Any]:
                 f"domain of its constraint {type(c).__name__}."
             )
     treedef = jtu.tree_structure(dynamic)
-    parametrization = _Parametrization(tuple(per_leaf), treedef, static)
-    return parametrization, parametrization.to_unconstrained(dynamic)
+    return _Parametrization(tuple(per_leaf), treedef, static), dynamic
+
+
+def _image_of(out):
+    """The image of an `image_fn` output: the array itself, or a `RenderResult`'s `.image`."""
+    return out.image if isinstance(out, RenderResult) else out
 
 
 def _check_inputs(image_fn, params0, target, key, method, loss):
@@ -440,18 +467,29 @@ def _check_inputs(image_fn, params0, target, key, method, loss):
     target = jnp.asarray(target, jnp.float32)
     if not np.all(np.isfinite(np.asarray(target))):
         raise ValueError("`target` has non-finite values (NaN or inf).")
-    shape = jax.eval_shape(image_fn, _as_float_leaves(params0), key)
-    if not isinstance(shape, jax.ShapeDtypeStruct):
+    if method not in DECORRELATED_METHODS:  # these check the output when they trace it
+        _check_image(jax.eval_shape(image_fn, _as_float_leaves(params0), key), target)
+    return target
+
+
+def _check_image(out, target, *, need_variance: bool = False) -> None:
+    """Trace-time checks of `image_fn`'s output (an abstract value or a tracer)."""
+    image = _image_of(out)
+    if not isinstance(image, jax.ShapeDtypeStruct | jax.Array):
         raise TypeError(
-            "`image_fn(params, key)` must return one array (e.g. `render(...).image`), "
-            f"got {type(shape).__name__}."
+            "`image_fn(params, key)` must return one array (e.g. `render(...).image`) or a "
+            f"`RenderResult`, got {type(out).__name__}."
         )
-    if shape.shape != target.shape:
+    if image.shape != target.shape:
         raise ValueError(
             f"`target` has shape {target.shape} but `image_fn` returns images of shape "
-            f"{shape.shape}."
+            f"{image.shape}."
         )
-    return target
+    if need_variance and not isinstance(out, RenderResult):
+        raise TypeError(
+            "`pixel_weight='inverse_variance'` needs the per-pixel variance: let `image_fn` "
+            f"return the `RenderResult` of `render` (not its `.image`); got {type(out).__name__}."
+        )
 
 
 # --------------------------------------------------------------------------- fitting
@@ -463,19 +501,26 @@ class FitResult(eqx.Module):
     **Fields:**
 
     - `params`: the fitted parameters (constrained, the structure of `params0`).
-    - `loss`: `(num_steps + 1,)` the loss at the iterate each step started from, then at
-      the final one. Fixed-key methods: the deterministic objective (a rejected trial
-      step repeats the previous value); `adam`: the unbiased estimate of
-      `decorrelated_l2` with that step's key (noisy, may dip below 0).
-    - `history`: the parameters at the same iterates: the structure of `params`, every
-      leaf with a leading axis of length `num_steps + 1` (numpy).
-    - `num_steps`: solver steps taken (each one evaluates the objective once: for least
-      squares with its Jacobian, for BFGS with its gradient; Adam: two renders).
+    - `loss`: `(num_steps + 1,)` the loss at each iterate of `history`. Decorrelated
+      Gauss-Newton and Levenberg-Marquardt: the unbiased two-render estimate
+      `(1/n) Σ w (I_a - T)(I_b - T)` at that iterate (fresh keys: noisy, may dip below 0;
+      inverse-variance weights not included); fixed-key methods: the deterministic
+      objective; `adam`: the unbiased estimate of `decorrelated_l2` with that step's key.
+    - `history`: the parameters at the iterates: `params0`, then the point after every
+      step (`history[k]` after `k` steps), the structure of `params` with a leading axis
+      of length `num_steps + 1` on every leaf (numpy).
+    - `num_steps`: the steps taken (Gauss-Newton and Levenberg-Marquardt: each renders
+      and linearizes twice; fixed-key least squares: one evaluation with its Jacobian;
+      BFGS: one with its gradient; Adam: two renders).
     - `seconds`: wall time of the whole fit, compilation included.
+    - `compile_seconds`: the part of `seconds` JAX spent tracing and compiling.
     - `method`: the method's name.
-    - `converged`: whether the solver's own termination test passed (`False` for
-      `adam`, which runs `max_steps` steps).
+    - `converged`: whether the method's termination test passed (`False` for `adam`,
+      which runs `max_steps` steps).
     - `message`: why it stopped, in words.
+    - `stderr`: decorrelated methods: the standard error of every parameter at the
+      last step (the noise of one step's estimate, the structure of `params`, numpy);
+      `None` for the others.
     """
 
     params: Any
@@ -486,6 +531,8 @@ class FitResult(eqx.Module):
     method: str
     converged: bool
     message: str
+    compile_seconds: float = 0.0
+    stderr: Any = None
 
 
 def _stack(history: list):
@@ -498,92 +545,154 @@ def fit(
     target: Float[Array, "..."],
     *,
     key: PRNGKey,
-    method: str = "levenberg_marquardt",
+    method: str = "gauss_newton",
     loss: str = "l2",
     eps: float = 1e-2,
-    pixel_weight: Float[Array, "..."] | None = None,
+    pixel_weight: Float[Array, "..."] | str | None = None,
     constraints=None,
     max_steps: int = 100,
-    rtol: float = 1e-5,
-    atol: float = 1e-7,
+    rtol: float | None = None,
+    atol: float | None = None,
     learning_rate: float | Callable[[int], float] = 0.05,
     jac: str = "fwd",
     decorrelate: bool = False,
+    damping: float | None = None,
     callback: Callable[[int, Any, float], None] | None = None,
 ) -> FitResult:
     r"""Fit `params` so that `image_fn(params, key)` matches `target`.
 
-    The objective is the `loss` between the render and the target,
-    `(1/n) Σ_p w_p (I_p - T_p)²` with `w = 1` (`l2`) or `w = 1 / (T² + eps)`
-    (`relative_l2`), times `pixel_weight` where given. Methods:
+    The objective is the `loss` between the expected render and the target,
+    `L(θ) = (1/n) Σ_p w_p (E[I_p(θ)] - T_p)²` with `w = 1` (`l2`) or
+    `w = 1 / (T² + eps)` (`relative_l2`), times `pixel_weight` where given. Methods:
 
-    - `"levenberg_marquardt"`, `"gauss_newton"` (optimistix least squares): residuals
-      `r = sqrt(w / n) (I(θ, key) - T)` with the *fixed* `key` (common random numbers:
-      a deterministic objective), their Jacobian by forward-mode (`jac="fwd"`, one
-      tangent per parameter; `"bwd"` for reverse mode). Levenberg-Marquardt damps the
-      Gauss-Newton step in a trust region: robust from far away; Gauss-Newton takes
-      full steps: fast near a solution, may diverge from a poor start. (optimistix
-      damps with `λ I`, not Marquardt's `λ diag(JᵀJ)`: a parameter whose Jacobian
-      column is small, such as a dark channel through a sigmoid, takes tens of
-      steps rather than a few.)
+    - `"gauss_newton"` (the default) and `"levenberg_marquardt"`: **decorrelated**
+      least squares, below. Unbiased: no regression dilution.
+    - `"fixed_key_gauss_newton"`, `"fixed_key_levenberg_marquardt"` (optimistix): least
+      squares on one *fixed* `key` (common random numbers: a deterministic objective;
+      for a deterministic `image_fn`, such as `fit_brdf`'s, the methods of choice),
+      Jacobians by forward mode (`jac="fwd"`; `"bwd"` for reverse mode). Biased for a
+      Monte Carlo render (warning below). optimistix damps with `λ I`, not Marquardt's
+      `λ diag(JᵀJ)`.
     - `"bfgs"` (optimistix): quasi-Newton minimization of the loss on the fixed key;
       with `decorrelate=True`, of `(1/n) Σ w (I(θ, k_a) - T)(I(θ, k_b) - T)` with the
-      two fixed keys `k_a, k_b = split(key)` instead (below).
+      two fixed keys `k_a, k_b = split(key)` instead.
     - `"adam"`: stochastic gradient descent with Adam (Kingma & Ba 2015; `β1 = 0.9`,
       `β2 = 0.999`, `ε = 1e-8`) on `decorrelated_l2` with a fresh key per step
-      (`jax.random.fold_in(key, step)`): unbiased gradients of `||E I - T||²`, no
-      fixed-key noise floor; `max_steps` steps, the last iterate returned.
+      (`jax.random.fold_in(key, step)`); `max_steps` steps, the last iterate returned.
 
-    !!! warning "The fixed-key bias, and `decorrelate`"
+    **Decorrelated Gauss-Newton.** Step `t` renders twice at `θ_t` with the independent
+    keys `k_a, k_b = split(fold_in(key, t))` (fresh every step), each with its Jacobian
+    `J = ∂I/∂θ` by forward mode (`jax.jvp`, one tangent per parameter, in one compiled
+    program for both keys). With `W` the pixel weights and `r = I - T`, each render's
+    Jacobian meets the *other* render's residual:
+
+        Δ_a = -(J_aᵀ W J_a + λ D_a)⁻¹ J_aᵀ W r_b,    Δ_b likewise with a and b swapped,
+
+    `θ_{t+1} = θ_t + (Δ_a + Δ_b) / 2` (`D = diag(JᵀWJ)`, Marquardt's scaling; `λ` is
+    `damping`). What is unbiased, precisely:
+
+    - the right-hand side: `E[J_aᵀ W r_b] = E[J]ᵀ W (E[I] - T) = ½ ∇L(θ)`, because the
+      two renders are independent;
+    - the step's expectation is a linear map of the expected residual:
+      `E[Δ_a] = -E[(J_aᵀWJ_a + λD_a)⁻¹ J_aᵀ] W (E[I(θ)] - T)`, zero wherever the expected
+      render matches the target. So the parameters that reproduce the target are a
+      fixed point of the iteration in expectation: it converges to them, up to the
+      noise of the last step. (The step itself is not an unbiased Newton step: the
+      inverse of a noisy matrix is biased. That changes its length, not where it
+      stops.)
+
+    One render used for both (`J_aᵀ W r_a`: what a fixed-key Gauss-Newton does) has the
+    expectation `½∇L + Σ_p w_p Cov(∂I_p, I_p)`, not zero at the answer: an albedo's
+    pixels `I = ρ X` have `Cov = Var(I) / ρ`, so the fixed point is pulled towards
+    smaller albedos by `≈ 1 / (1 + CV²)` (regression dilution; warning below).
+
+    Parameters are reparametrized by `constraints` (module docstring), but the step is
+    taken on the parameters `x` themselves (renders are nearly linear in albedos and
+    exactly linear in emission: Gauss-Newton is then nearly Newton); a component whose
+    step would leave its constraint's domain takes the step linearized in `u` instead,
+    `u + Δ / x'(u)`, which cannot leave it.
+
+    `pixel_weight="inverse_variance"` weights every pixel and channel of render `a` by
+    `1 / (σ²_a + 0.01 median σ²_a)`, `σ²_a` the variance of its mean from the render's
+    own samples (`image_fn` must return the `RenderResult`), and likewise for `b`: the
+    least-noise weighting (pixels that see an emitter's edge, whose noise dwarfs the
+    rest, count little). The weights of `Δ_a` come from render `a`, as its Jacobian
+    does, so they are independent of the residual `r_b` and the step's expectation is
+    still zero where the expected render matches the target.
+
+    **Stopping.** Every step comes with its covariance, estimated from the per-pixel
+    terms of `J_aᵀ W r_b` (pixels are independent): `C = ¼ Σ_k H_k⁻¹ S_k H_k⁻¹` with
+    `S_a = Σ_p (J_{a,p}ᵀ W r_{b,p})(J_{a,p}ᵀ W r_{b,p})ᵀ`. At the answer the step is pure
+    noise and `Δᵀ C⁻¹ Δ` averages `P` (the number of parameters); at a Mahalanobis
+    distance `d` from it, `P + d²`. The fit stops (`converged`) at the first iterate
+    whose step has `Δᵀ C⁻¹ Δ <= 2P`: closer than about one standard error per
+    parameter, where more steps only trade one draw of the noise for another.
+    `FitResult.stderr` holds `sqrt(diag C)` of that step. Asked for a smaller standard
+    error (`rtol`, `atol`), the fit goes on averaging (below).
+
+    **Levenberg-Marquardt** (`"levenberg_marquardt"`) adapts `λ` (starting at `damping`,
+    default `1e-2`): a step after which the loss estimate rose by more than twice its
+    standard error is undone (the previous point is stepped from again with `4λ`, from
+    its stored linearization, without rendering); otherwise `λ` shrinks by 3 where the
+    decrease was more than 3/4 of the predicted one and grows by 2 where it was less
+    than 1/4 (both judged only where the predicted decrease exceeds twice the noise).
+    Gauss-Newton keeps `λ = damping` (default 0): full steps.
+
+    !!! warning "The fixed-key bias"
 
         A fixed-key objective averages to `E ||I(θ, ξ) - T||² = ||E I(θ) - T||² +
         Σ_p Var I_p(θ)`, and the variance grows with the parameters that scale the
         image: for an albedo, `I = ρ X` and the least-squares `ρ̂ = Σ X T / Σ X²` is
         pulled *down* by the factor `≈ 1 / (1 + CV²)`, `CV` the pixels' relative
         standard error (regression dilution); coupled parameters can be biased either
-        way (`experiments/fit_brdf.py`: -13 % to +32 % at 16 spp). It shrinks as
-        `1 / spp`, and cannot be averaged away by restarts. The product of two
-        independent renders' residuals averages to `||E I(θ) - T||²` exactly
-        (`decorrelated_l2`), so its minimizer (`decorrelate=True`, or `"adam"`) has no
-        such bias, only the fluctuation.
-
-    Parameters are reparametrized by `constraints` (module docstring); the solver state
-    and the tolerances live in the unconstrained space. Every step is jitted once.
+        way (-13 % to +32 % at 16 spp in one Cornell box fit). It shrinks as `1 / spp`,
+        and cannot be averaged away by restarts. The decorrelated methods, BFGS with
+        `decorrelate=True`, and Adam have no such bias, only noise.
 
     !!! tip "Fixed keys and sampling"
 
         With a fixed key, BSDF sampling that depends on the parameters (Phong lobes,
         the lobe choice) makes `θ -> I(θ, key)` piecewise smooth, and its autodiff
-        derivative is an unbiased estimate rather than its exact derivative. Render a
-        scene with `Scene.with_frozen_sampling()` (sampling fixed at the start guess):
-        the objective is then smooth and the Jacobian exact. Refreeze at the result
-        and fit again if the guess was far off (importance sampling from the start
-        guess stays unbiased, only noisier).
+        derivative is an unbiased estimate rather than its exact derivative. For the
+        fixed-key methods render a scene with `Scene.with_frozen_sampling()` (sampling
+        fixed at the start guess): the objective is then smooth and the Jacobian exact.
+        The decorrelated methods need no freezing (fresh keys every step; the gradient
+        of a render is unbiased either way).
 
     **Arguments:**
 
-    - `image_fn`: `image_fn(params, key) -> image`, a jax array the shape of `target`.
+    - `image_fn`: `image_fn(params, key) -> image`, a jax array the shape of `target`,
+      or the `RenderResult` of `mcrender.render` (its `image` is used). Forward-mode
+      differentiable for the least-squares methods (`PathTracer(adjoint="autodiff")`).
     - `params0`: the start (any pytree; its float arrays and Python floats are the
-      parameters, other leaves are held fixed). Finite and inside the constraints.
+      parameters, other leaves are held fixed), e.g. `mcrender.parameters.values(...)`.
+      Finite and inside the constraints.
     - `target`: the target image.
-    - `key`: a `jax.random` key: the fixed key of the deterministic methods, the seed of
-      the per-step keys of `"adam"`.
+    - `key`: a `jax.random` key: the seed of the per-step keys (decorrelated methods,
+      `adam`), or the fixed key (fixed-key methods, `bfgs`).
     - `method`: one of `METHODS`.
     - `loss`: `"l2"` or `"relative_l2"` (with `eps`).
     - `pixel_weight`: optional nonnegative weights broadcastable to the image, which
-      multiply the loss's terms: e.g. a mask `(H, W, 1)` leaving out the pixels that see
-      an emitter, whose anti-aliasing noise (an edge pixel is `L_e` times the fraction
-      of its samples that hit the light) dwarfs everything else and correlates with the
-      derivative of the rest of the pixel.
+      multiply the loss's terms (e.g. a mask `(H, W, 1)` leaving out pixels that see an
+      emitter); or `"inverse_variance"` (decorrelated methods; above).
     - `constraints`: a pytree prefix of `params0` with `AbstractConstraint` or `None`
       leaves (a constraint applies to every leaf below it); `None`: unconstrained.
-    - `max_steps`: the most solver steps.
-    - `rtol`, `atol`: optimistix's Cauchy termination (both the step in `u` and the
-      change of the residuals, or of the loss for BFGS, below `atol + rtol |·|`).
+    - `max_steps`: the most steps.
+    - `rtol`, `atol`: decorrelated methods: the standard error asked of the result
+      (default: none, stop at the first step within its noise): once a step is within
+      its noise, further steps are averaged in (stochastic approximation,
+      `x += Δ / (m + 1)` after `m` estimates: the standard error falls as `1 / sqrt(m)`)
+      until every parameter's is at most `atol + rtol |x|`. Fixed-key methods and BFGS:
+      optimistix's Cauchy termination (both the step in `u` and the change of the
+      residuals, or of the loss for BFGS, below `atol + rtol |·|`; default `1e-5`,
+      `1e-7`).
     - `learning_rate`: Adam's step size, a float or a function of the step index.
-    - `jac`: `"fwd"` or `"bwd"` Jacobians for the least-squares methods.
+    - `jac`: `"fwd"` or `"bwd"` Jacobians for the fixed-key least-squares methods.
     - `decorrelate`: `"bfgs"` only: minimize the two-render product above.
-    - `callback`: `callback(step, params, loss)` after every step (host values).
+    - `damping`: the decorrelated methods' Marquardt `λ` (Gauss-Newton: fixed, default
+      0; Levenberg-Marquardt: its start, default `1e-2`).
+    - `callback`: `callback(step, params, loss)` after every step (host values: the
+      iterate the step started from and its loss).
 
     **Returns:**
 
@@ -594,54 +703,331 @@ def fit(
     `ValueError` for an unknown `method` or `loss`, a non-finite or out-of-domain
     `params0`, non-finite `target`, a `target` whose shape differs from the image's,
     `constraints` that do not match `params0`, `decorrelate` with another method than
-    `"bfgs"`; `TypeError` if `image_fn` does not return one array.
+    `"bfgs"`, `damping` outside the decorrelated methods or negative,
+    `"inverse_variance"` with other methods; `TypeError` if `image_fn` returns neither
+    an array nor a `RenderResult` (or no `RenderResult` where the variance is needed).
     """
-    start = time.perf_counter()
+    start, compiled_before = time.perf_counter(), compile_seconds()
     target = _check_inputs(image_fn, params0, target, key, method, loss)
     if not isinstance(max_steps, int) or max_steps < 1:
         raise ValueError(f"`max_steps` must be a positive int, got {max_steps!r}.")
     if jac not in ("fwd", "bwd"):
         raise ValueError(f"`jac` must be 'fwd' or 'bwd', got {jac!r}.")
-    parametrization, u0 = _parametrize(params0, constraints)
-    weight = _loss_weight(loss, target, eps)
-    if pixel_weight is not None:
-        pixel_weight = jnp.broadcast_to(jnp.asarray(pixel_weight, jnp.float32), target.shape)
-        if not bool(jnp.all(pixel_weight >= 0)):
-            raise ValueError("`pixel_weight` must be nonnegative (and finite).")
-        weight = pixel_weight if weight is None else weight * pixel_weight
-    run = _run_adam if method == "adam" else _run_optimistix
     if decorrelate and method != "bfgs":
         raise ValueError(
-            "`decorrelate=True` needs `method='bfgs'`: the decorrelated objective is not a "
-            "sum of squares (least squares cannot take it), and 'adam' always decorrelates."
+            "`decorrelate=True` needs `method='bfgs'`: the least-squares methods cannot take "
+            "the two-render product (not a sum of squares; 'gauss_newton' and "
+            "'levenberg_marquardt' decorrelate by construction), and 'adam' always does."
         )
+    decorrelated = method in DECORRELATED_METHODS
+    if damping is not None and not (decorrelated and damping >= 0):
+        raise ValueError(
+            f"`damping` (Marquardt's λ) must be a number >= 0 and is for 'gauss_newton' and "
+            f"'levenberg_marquardt' only; got {damping!r} with method {method!r}."
+        )
+    inverse_variance = isinstance(pixel_weight, str)
+    if inverse_variance and not (pixel_weight == "inverse_variance" and decorrelated):
+        raise ValueError(
+            "`pixel_weight` must be an array, None, or 'inverse_variance' (for 'gauss_newton' "
+            f"and 'levenberg_marquardt'); got {pixel_weight!r} with method {method!r}."
+        )
+    parametrization, start_params = _parametrize(params0, constraints)
+    weight = _loss_weight(loss, np.asarray(target), eps)
+    if pixel_weight is not None and not inverse_variance:
+        pixel_weight = np.broadcast_to(np.asarray(pixel_weight, np.float32), target.shape)
+        if not np.all(pixel_weight >= 0):
+            raise ValueError("`pixel_weight` must be nonnegative (and finite).")
+        weight = pixel_weight if weight is None else weight * pixel_weight
+    weight = None if weight is None else jnp.asarray(weight)
+    tolerance = None
+    if rtol is not None or atol is not None:
+        r, a = (0.0 if v is None else float(v) for v in (rtol, atol))
+        tolerance = lambda x: a + r * np.abs(x)  # noqa: E731
     options = dict(
         max_steps=max_steps,
-        rtol=rtol,
-        atol=atol,
+        rtol=1e-5 if rtol is None else rtol,
+        atol=1e-7 if atol is None else atol,
+        tolerance=tolerance,
         lr=learning_rate,
         jac=jac,
         decorrelate=decorrelate,
+        damping=damping,
+        inverse_variance=inverse_variance,
     )
-    u, losses, history, converged, message = run(
-        image_fn, parametrization, u0, target, weight, key, method, options, callback
+    run = {"adam": _run_adam, "bfgs": _run_optimistix}.get(method)
+    if run is None:
+        run = _run_decorrelated if decorrelated else _run_optimistix
+    if run is not _run_decorrelated:
+        start_params = parametrization.to_unconstrained(start_params)
+    params, losses, history, converged, message, stderr = run(
+        image_fn, parametrization, start_params, target, weight, key, method, options, callback
     )
     return FitResult(
-        params=parametrization.to_params(u),
+        params=params,
         loss=np.asarray(losses, np.float64),
-        history=_stack([parametrization.to_params(h) for h in history]),
+        history=_stack(history),
         num_steps=len(history) - 1,
         seconds=time.perf_counter() - start,
         method=method,
         converged=converged,
         message=message,
+        compile_seconds=compile_seconds() - compiled_before,
+        stderr=stderr,
     )
 
 
+# --------------------------------------------------------------------------- decorrelated
+
+
+_VARIANCE_FLOOR = 1e-2
+"""Inverse-variance weights are `1 / (σ² + 0.01 median σ²)`: finite for noiseless pixels
+(the mean instead of the median where most pixels are noiseless)."""
+
+_LM_DAMPING = 1e-2
+"""The decorrelated Levenberg-Marquardt's starting `λ`."""
+
+
+class _Linearization(eqx.Module):
+    """What a decorrelated step needs from the two renders `k = a, b` at one point.
+
+    `normal[k] = J_kᵀ W_k J_k`, `gradient[k] = J_kᵀ W_k r_other` (`½∇` of the loss),
+    `noise[k] = Σ_p c_p c_pᵀ` over the per-pixel terms `c_p` of `gradient[k]`; `loss`
+    the two-render estimate with the fixed weights, `loss_variance` its variance
+    estimated from its per-pixel terms.
+    """
+
+    normal: Float[Array, "2 p p"]
+    gradient: Float[Array, "2 p"]
+    noise: Float[Array, "2 p p"]
+    loss: Scalar
+    loss_variance: Scalar
+
+
+def _unravel(z: Array, shapes: tuple[tuple[int, ...], ...]) -> list[Array]:
+    """The flat vector `z` cut into arrays of `shapes`."""
+    sizes = [math.prod(s) for s in shapes]
+    cuts = np.cumsum(sizes)[:-1].tolist()
+    return [part.reshape(s) for part, s in zip(jnp.split(z, cuts), shapes, strict=True)]
+
+
+def _renders_with_jacobians(image_fn, treedef, static, leaves, keys, target, inverse_variance):
+    """Per key: the image `(H, W, 3)`, its Jacobian `(P, H, W, 3)` and its mean's variance.
+
+    One forward-mode pass per key with the `P` unit tangents batched (`jax.jvp` under
+    `vmap`, as `jax.jacfwd`), both keys batched too: one compiled render program.
+    """
+    shapes = tuple(leaf.shape for leaf in leaves)
+    z0 = jnp.concatenate([jnp.ravel(leaf) for leaf in leaves])
+
+    def render(z, key):
+        params = eqx.combine(jtu.tree_unflatten(treedef, _unravel(z, shapes)), static)
+        out = image_fn(params, key)
+        _check_image(out, target, need_variance=inverse_variance)
+        variance = out.variance / out.spp if inverse_variance else jnp.zeros(())
+        return _image_of(out), jax.lax.stop_gradient(variance)
+
+    def linearize(key):
+        def tangent(t):
+            return jax.jvp(lambda z: render(z, key), (z0,), (t,), has_aux=True)
+
+        basis = jnp.eye(z0.size, dtype=z0.dtype)
+        image, jacobian, variance = jax.vmap(tangent, out_axes=(None, 0, None))(basis)
+        return image, jacobian, variance
+
+    return jax.vmap(linearize)(keys)
+
+
+def _linearization(image_fn, treedef, static, leaves, key, step, target, weight, inverse_variance):
+    """`_Linearization` of the renders with `split(fold_in(key, step))` at `leaves` (jitted)."""
+    keys = jax.random.split(jax.random.fold_in(key, step))
+    images, jacobians, variances = _renders_with_jacobians(
+        image_fn, treedef, static, leaves, keys, target, inverse_variance
+    )
+    n = target.size
+    base = jnp.ones_like(target) if weight is None else weight
+    residuals = images - target[None]  # (2, H, W, 3)
+    # The last axis holds a pixel's channels (one sample's RGB: correlated), if any.
+    channels = target.shape[-1] if target.ndim >= 2 else 1
+
+    def weights(variance):
+        if not inverse_variance:
+            return base
+        typical = jnp.median(variance)
+        typical = jnp.where(typical > 0, typical, jnp.mean(variance))  # mostly noiseless
+        return base / (variance + jnp.maximum(_VARIANCE_FLOOR * typical, 1e-30))
+
+    def half(k):
+        w = weights(variances[k]) / n
+        J = jacobians[k].reshape(jacobians.shape[1], -1)  # (P, m)
+        wr = (w * residuals[1 - k]).reshape(1, -1)
+        terms = (J * wr).reshape(J.shape[0], -1, channels)
+        per_pixel = jnp.sum(terms, axis=-1)  # (P, pixels): a pixel's channels share paths
+        normal = (J * w.reshape(1, -1)) @ J.T
+        return normal, jnp.sum(per_pixel, axis=1), per_pixel @ per_pixel.T
+
+    normal, gradient, noise = (jnp.stack(x) for x in zip(half(0), half(1), strict=True))
+    products = jnp.sum((base / n) * residuals[0] * residuals[1], axis=-1)  # per pixel
+    return _Linearization(
+        normal=normal,
+        gradient=gradient,
+        noise=noise,
+        loss=jnp.sum(products),
+        loss_variance=jnp.sum(products * products),
+    )
+
+
+_linearize = eqx.filter_jit(_linearization)
+"""One compiled program per `image_fn` and parameter structure, shared by every fit."""
+
+
+def _damped_step(lin: _Linearization, damping: float) -> tuple[np.ndarray, np.ndarray]:
+    """`Δ = (Δ_a + Δ_b) / 2` with `Δ_k = -(H_k + λ D_k)⁻¹ g_k`, and its covariance `C`."""
+    steps, covariances = [], []
+    for k in range(2):
+        H = np.asarray(lin.normal[k], np.float64)
+        A = H + damping * np.diag(np.diag(H))
+        A_inv = np.linalg.pinv(A)
+        steps.append(-A_inv @ np.asarray(lin.gradient[k], np.float64))
+        covariances.append(A_inv @ np.asarray(lin.noise[k], np.float64) @ A_inv)
+    return 0.5 * (steps[0] + steps[1]), 0.25 * (covariances[0] + covariances[1])
+
+
+def _predicted_decrease(lin: _Linearization, step: np.ndarray) -> float:
+    """`-(2 gᵀΔ + ΔᵀHΔ)`: the decrease of the loss the linearization predicts for `Δ`."""
+    g = np.mean(np.asarray(lin.gradient, np.float64), axis=0)
+    H = np.mean(np.asarray(lin.normal, np.float64), axis=0)
+    return float(-(2.0 * g @ step + step @ H @ step))
+
+
+def _noise_statistic(step: np.ndarray, covariance: np.ndarray) -> float:
+    """`Δᵀ C⁻¹ Δ`: `P` on average where the step is pure noise."""
+    return float(step @ np.linalg.pinv(covariance) @ step)
+
+
+def _feasible_step(x: np.ndarray, step: np.ndarray, constraints, shapes) -> np.ndarray:
+    """`x + Δ` where it stays in the domain; elsewhere the step linearized in `u`.
+
+    A component whose step would leave its constraint's domain takes
+    `u + Δ / x'(u)` instead (`x = forward(u)`): the step Gauss-Newton takes in `u`, which
+    agrees with `Δ` to first order and cannot leave (an albedo heading below 0 goes to
+    `sigmoid(logit x + Δ / (x (1 - x)))`).
+    """
+    trial = (x + step).astype(np.float32)
+    out, start = trial.astype(np.float64), 0
+    for c, shape in zip(constraints, shapes, strict=True):
+        part = slice(start, start + math.prod(shape))
+        start = part.stop
+        outside = ~np.asarray(c.contains(trial[part]), bool)
+        if not np.any(outside):
+            continue
+        u = c.inverse(jnp.asarray(x[part], jnp.float32))
+        slope = jax.jvp(c.forward, (u,), (jnp.ones_like(u),))[1]
+        linearized = np.asarray(c.forward(u + jnp.asarray(step[part], jnp.float32) / slope))
+        out[part] = np.where(outside, linearized, out[part])
+    return out
+
+
+def _run_decorrelated(image_fn, parametrization, x0, target, weight, key, method, opts, callback):
+    """Decorrelated Gauss-Newton / Levenberg-Marquardt (`fit`'s docstring), driven on the host.
+
+    The state is the flat vector `x` of the constrained parameters (float64). Every
+    evaluation is one call of one compiled program (`_linearize`: both renders and their
+    Jacobians at `x`, with the keys of call `t`), and the `P x P` systems are solved in
+    numpy. The history holds the evaluated, accepted iterates; at most `max_steps` moves.
+    """
+    adaptive = method == "levenberg_marquardt"
+    damping = opts["damping"]
+    damping = (_LM_DAMPING if adaptive else 0.0) if damping is None else float(damping)
+    leaves0 = jtu.tree_leaves(x0)
+    shapes = tuple(leaf.shape for leaf in leaves0)
+    x = np.concatenate([np.ravel(np.asarray(leaf, np.float64)) for leaf in leaves0])
+    constraints = parametrization.constraints
+
+    def linearize(x, t):
+        leaves = jtu.tree_leaves(parametrization.from_flat(x, shapes))
+        static = (image_fn, parametrization.treedef, parametrization.static)
+        step = np.int32(t)
+        lin = _linearize(*static, leaves, key, step, target, weight, opts["inverse_variance"])
+        return jax.tree.map(np.asarray, lin)  # host arrays: no eager device ops below
+
+    tolerance = opts["tolerance"]  # None: stop at the first step within its noise
+    history, losses, previous = [], [], None  # previous: (linearization, predicted decrease)
+    converged, message, sd = False, f"max_steps ({opts['max_steps']}) reached", None
+    averaged = 0  # estimates averaged into x since the Gauss-Newton phase ended (0: in it)
+    for t in range(opts["max_steps"] + 1):
+        lin = linearize(x, t)
+        loss = float(lin.loss)
+        if not (np.isfinite(loss) and np.all(np.isfinite(lin.normal))):
+            message = "diverged: the renders or their Jacobians are not finite"
+            break
+        if adaptive and previous is not None and not averaged:
+            verdict, damping = _levenberg_marquardt_verdict(previous, lin, damping)
+            if verdict == "reject":  # step again from the last accepted point, more damped
+                step, _ = _damped_step(previous[0], damping)
+                x = _feasible_step(history[-1], step, constraints, shapes)
+                previous = (previous[0], _predicted_decrease(previous[0], step))
+                continue
+        history.append(x)
+        losses.append(loss)
+        if callback is not None:
+            callback(len(history) - 1, parametrization.from_flat(x, shapes), loss)
+        step, covariance = _damped_step(lin, damping)
+        if not averaged and _noise_statistic(step, covariance) <= 2.0 * step.size:
+            averaged = 1  # x is one estimate of the answer (the last full step's)
+            message = "converged: the step is within its noise (Δᵀ C⁻¹ Δ <= 2P)"
+        sd = np.sqrt(np.maximum(np.diag(covariance), 0.0) / max(averaged, 1))
+        if averaged and (tolerance is None or np.all(sd <= tolerance(x))):
+            converged = True
+            if tolerance is not None:
+                message += f", then {averaged} estimates averaged to the standard error asked"
+            break
+        if t == opts["max_steps"]:
+            if averaged:
+                message = (
+                    f"max_steps ({opts['max_steps']}) reached while averaging ({averaged} "
+                    "estimates; the standard error asked is not reached)"
+                )
+            break
+        previous = (lin, _predicted_decrease(lin, step))
+        if averaged:  # x + Δ is one more estimate: x becomes the mean of averaged + 1
+            averaged += 1
+            x = _feasible_step(x, step / averaged, constraints, shapes)
+        else:
+            x = _feasible_step(x, step, constraints, shapes)
+    if not history:  # diverged at the start
+        history, losses = [x], [loss]
+    params = [parametrization.from_flat(h, shapes) for h in history]
+    stderr = None if sd is None else parametrization.from_flat(sd, shapes)
+    return params[-1], losses, params, converged, message, stderr
+
+
+def _levenberg_marquardt_verdict(previous, lin: _Linearization, damping: float):
+    """`("reject" | "accept", new λ)` for the step into the point `lin` was rendered at.
+
+    The actual decrease of the loss estimate against the predicted one, judged only
+    beyond twice the noise of the two independent estimates.
+    """
+    lin_prev, predicted = previous
+    actual = float(lin_prev.loss) - float(lin.loss)
+    noise = math.sqrt(float(lin_prev.loss_variance) + float(lin.loss_variance))
+    if actual < -2.0 * noise:
+        return "reject", max(4.0 * damping, 1e-3)
+    if abs(predicted) > 2.0 * noise:
+        ratio = actual / predicted
+        if ratio > 0.75:
+            damping = damping / 3.0
+        elif ratio < 0.25:
+            damping = damping * 2.0
+    return "accept", damping
+
+
+# --------------------------------------------------------------------------- fixed key
+
+
 def _solver(method: str, rtol: float, atol: float):
-    if method == "levenberg_marquardt":
+    if method == "fixed_key_levenberg_marquardt":
         return optx.LevenbergMarquardt(rtol=rtol, atol=atol)
-    if method == "gauss_newton":
+    if method == "fixed_key_gauss_newton":
         return optx.GaussNewton(rtol=rtol, atol=atol)
     return optx.BFGS(rtol=rtol, atol=atol)
 
@@ -650,9 +1036,11 @@ def _run_optimistix(image_fn, parametrization, u0, target, weight, key, method, 
     """Drive an optimistix solver step by step (`init`, jitted `step` and `terminate`).
 
     `fn(u, args) -> (out, loss)`: `out` the residuals (least squares) or the loss
-    (BFGS); the loss rides along as aux. `step` returns the aux of the point it was
-    given (optimistix's contract), so the history pairs each input iterate with its
-    loss; the final iterate's loss is one more evaluation.
+    (BFGS); the loss rides along as aux. An optimistix `step` evaluates the objective at
+    its trial point and returns the accepted point with the aux of the point it was
+    given, so its first call only evaluates the start (it returns the start): that call
+    is the initialization here, not a step, and `history[k]` is the point after `k`
+    steps. A rejected trial step repeats the previous point.
 
     The solvers see the objective divided by its value at the start, `loss / |loss(u0)|`
     (residuals by its square root). An image loss has a tiny curvature in `u` (`~1e-3`):
@@ -669,27 +1057,32 @@ def _run_optimistix(image_fn, parametrization, u0, target, weight, key, method, 
         params = parametrization.to_params(u)
         if opts["decorrelate"]:
             r_a, r_b = (
-                _weighted_residuals(image_fn(params, k), target, weight)
+                _weighted_residuals(_image_of(image_fn(params, k)), target, weight)
                 for k in jax.random.split(key)
             )
             value = jnp.sum(r_a * r_b)
             return scale * value, value
-        r = _weighted_residuals(image_fn(params, key), target, weight)
+        r = _weighted_residuals(_image_of(image_fn(params, key)), target, weight)
         value = jnp.sum(r * r)
         return (jnp.sqrt(scale) * r if least_squares else scale * value), value
 
-    evaluate = eqx.filter_jit(fn)
-    loss0 = abs(float(evaluate(u0, (target, key, jnp.float32(1.0)))[1]))
-    scale = jnp.float32(1.0 / loss0 if 0 < loss0 < np.inf else 1.0)
-    args = (target, key, scale)
     options = {"jac": opts["jac"]} if least_squares else {}
     tags = frozenset()
-    f_struct, aux_struct = jax.eval_shape(fn, u0, args)
-    state = solver.init(fn, u0, args, options, f_struct, aux_struct, tags)
     step = eqx.filter_jit(lambda u, s, a: solver.step(fn, u, a, options, s, tags))
     terminate = eqx.filter_jit(lambda u, s, a: solver.terminate(fn, u, a, options, s, tags))
 
-    u, history, losses = u0, [], []
+    f_struct, aux_struct = jax.eval_shape(fn, u0, (target, key, jnp.float32(1.0)))
+
+    def started(scale):
+        args = (target, key, jnp.float32(scale))
+        state = solver.init(fn, u0, args, options, f_struct, aux_struct, tags)
+        u, state, loss = step(u0, state, args)  # evaluates the start; does not move
+        return args, u, state, float(loss)
+
+    # The start's loss sets the scale; the program compiled for it is the one every step runs.
+    args, u, state, loss0 = started(1.0)
+    args, u, state, _ = started(1.0 / abs(loss0) if 0 < abs(loss0) < np.inf else 1.0)
+    history, losses = [], []
     done, result = terminate(u, state, args)
     while not bool(done) and len(history) < opts["max_steps"]:
         u_next, state, value = step(u, state, args)
@@ -701,9 +1094,9 @@ def _run_optimistix(image_fn, parametrization, u0, target, weight, key, method, 
         done, result = terminate(u, state, args)
         if not _all_finite(u):
             break
-    final = float(evaluate(u, args)[1])
+    u_final, state, final = step(u, state, args)  # the last point's loss (its aux)
     history.append(u)
-    losses.append(final)
+    losses.append(float(final))
     successful = result == optx.RESULTS.successful
     converged = bool(done) and bool(successful)
     if converged:
@@ -712,13 +1105,17 @@ def _run_optimistix(image_fn, parametrization, u0, target, weight, key, method, 
         message = f"stopped: {optx.RESULTS[result]}"
     else:
         message = f"max_steps ({opts['max_steps']}) reached"
-    if not (np.isfinite(final) and _all_finite(u)):
+    if not (np.isfinite(losses[-1]) and _all_finite(u)):
         converged, message = False, "diverged: the parameters or the loss are not finite"
-    return u, losses, history, converged, message
+    params = [parametrization.to_params(h) for h in history]
+    return params[-1], losses, params, converged, message, None
 
 
 def _all_finite(tree) -> bool:
     return all(bool(np.all(np.isfinite(np.asarray(x)))) for x in jtu.tree_leaves(tree))
+
+
+# --------------------------------------------------------------------------- Adam
 
 
 def _run_adam(image_fn, parametrization, u0, target, weight, key, method, opts, callback):
@@ -727,7 +1124,7 @@ def _run_adam(image_fn, parametrization, u0, target, weight, key, method, opts, 
     lr = opts["lr"] if callable(opts["lr"]) else (lambda _, lr=opts["lr"]: lr)
 
     def surrogate(u, step_key):
-        render = lambda v, k: image_fn(parametrization.to_params(v), k)  # noqa: E731
+        render = lambda v, k: _image_of(image_fn(parametrization.to_params(v), k))  # noqa: E731
         return decorrelated_l2(render, u, target, step_key, weight=weight)
 
     @eqx.filter_jit
@@ -755,12 +1152,16 @@ def _run_adam(image_fn, parametrization, u0, target, weight, key, method, opts, 
         if callback is not None:
             callback(t, parametrization.to_params(u), float(value))
         u = u_next
-    final = eqx.filter_jit(surrogate)(u, jax.random.fold_in(key, opts["max_steps"]))
+    # The last point's loss: one more step's value (the same program; its update is unused).
+    t = opts["max_steps"]
+    step_key = jax.random.fold_in(key, t)
+    final = adam_step(u, m, v, jnp.float32(t + 1), step_key, jnp.float32(lr(t)))[-1]
     history.append(u)
     losses.append(float(final))
     finite = _all_finite(u) and np.isfinite(losses[-1])
     message = f"ran max_steps ({opts['max_steps']}) Adam steps" if finite else "diverged"
-    return u, losses, history, False, message
+    params = [parametrization.to_params(h) for h in history]
+    return params[-1], losses, params, False, message, None
 
 
 # --------------------------------------------------------------------------- BRDF space
@@ -897,7 +1298,7 @@ def fit_brdf(
         model,
         target,
         key=jax.random.key(0),  # unused: BRDF values are deterministic
-        method="levenberg_marquardt",
+        method="fixed_key_levenberg_marquardt",
         constraints=bsdf_constraints(model) if constraints is None else constraints,
         max_steps=max_steps,
         rtol=rtol,

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import mcrender
-from mcrender import inverse, scenes
+from mcrender import inverse, parameters, scenes
 from mcrender.bsdf import BlinnPhong, Lambert, Measured, Phong, tabulate_merl
 from mcrender.integrators import DirectLighting
 from mcrender.inverse import (
@@ -124,7 +124,11 @@ NEAR_START = {"albedo": np.array([0.55, 0.35, 0.12]), "ks": 0.45, "exponent": 7.
 
 @pytest.mark.parametrize(
     "method, start",
-    [("levenberg_marquardt", START), ("bfgs", START), ("gauss_newton", NEAR_START)],
+    [
+        ("fixed_key_levenberg_marquardt", START),
+        ("bfgs", START),
+        ("fixed_key_gauss_newton", NEAR_START),
+    ],
 )
 def test_fit_converges_on_a_fixed_key(method, start, toy_floor):
     key = jax.random.key(1)
@@ -140,6 +144,8 @@ def test_fit_converges_on_a_fixed_key(method, start, toy_floor):
     assert result.loss.shape == (result.num_steps + 1,)
     assert result.history["albedo"].shape == (result.num_steps + 1, 3)
     np.testing.assert_allclose(result.history["ks"][-1], result.params["ks"])
+    # history[k] is the point after k steps: the first step moves.
+    assert not np.allclose(result.history["albedo"][1], result.history["albedo"][0])
     if method != "bfgs":
         assert np.all(np.diff(result.loss) <= 1e-7 * result.loss[0])
     # ... and it is the minimum of the fixed-key objective: the final loss is
@@ -165,6 +171,127 @@ def test_adam_with_fresh_keys_converges(toy_floor):
     # A convergence check (fixed seed): every parameter within 2 %.
     assert np.all(error < 0.02)
     assert result.num_steps == 600 and not result.converged
+
+
+# --------------------------------------------------------------------------- decorrelated
+
+
+@pytest.mark.parametrize("method", ["gauss_newton", "levenberg_marquardt"])
+def test_decorrelated_least_squares_converge_within_their_noise(method, toy_floor):
+    """On the toy (additive noise), each step's estimate has the fixed-key optimum's spread.
+
+    A half-step `-(JᵀJ)⁻¹ Jᵀ r_b` carries one render's noise (`toy_floor`); the step
+    averages two independent halves, so the iterate after it is off by `toy_floor / √2`.
+    """
+    target = clean_image(TRUTH)
+    result = fit(
+        noisy_image,
+        START,
+        target,
+        key=jax.random.key(3),
+        method=method,
+        constraints=TOY_CONSTRAINTS,
+    )
+    assert result.converged, result.message
+    sigma = toy_floor / np.sqrt(2.0)
+    error = _flat(result.params) - _flat(TRUTH)
+    print(f"{method}: {result.num_steps} steps, z = {np.round(error / sigma, 2)}")
+    assert np.all(np.abs(error) < Z_CRIT * sigma)
+    # The step's own standard errors (from its per-pixel terms) are that spread.
+    np.testing.assert_allclose(_flat(result.stderr), sigma, rtol=0.25)
+    assert result.num_steps <= 10
+    assert not np.allclose(result.history["albedo"][1], result.history["albedo"][0])
+
+
+# A toy with regression dilution: P pixels `ρ_c S_p (1 + s z)`, z ~ N(0, 1) from the key, so
+# E I = ρ S and the noise scales with ρ. Against the noiseless target `ρ* S`, the fixed-key
+# least-squares optimum is `ρ* Σ S² X / Σ S² X²`, `X = 1 + s z`: about `ρ* / (1 + s²)`.
+
+DILUTION_S, DILUTION_TRUTH = 0.5, np.array([0.6, 0.3, 0.1])
+_SHADING = jnp.linspace(0.2, 1.0, 1024)[:, None]
+
+
+def diluted_image(albedo, key):
+    return albedo[None, :] * _SHADING * (1.0 + DILUTION_S * jax.random.normal(key, (1024, 3)))
+
+
+def test_decorrelated_gauss_newton_has_no_regression_dilution():
+    """Decorrelated: the truth within its noise; fixed key: `ρ* / (1 + s²)`, 20 % low.
+
+    The noise of one half-step at the answer: `ρ* s sqrt(Σ S⁴ / (1 + s²)) / Σ S²` (the
+    residual `ρ* S s z_b` against the Jacobian `S (1 + s z_a)`); two independent halves
+    average, and with `rtol` the fit averages further steps in: the returned standard
+    error must be below `rtol ρ*`, and the truth within `Z_CRIT` of them; the fixed-key
+    answer must be more than ten half-step noises off.
+    """
+    target = DILUTION_TRUTH[None, :] * np.asarray(_SHADING)
+    S2, S4 = float(jnp.sum(_SHADING**2)), float(jnp.sum(_SHADING**4))
+    s = DILUTION_S
+    half = DILUTION_TRUTH * s * np.sqrt(S4 / (1 + s * s)) / S2
+    fixed = fit(
+        diluted_image,
+        np.full(3, 0.5),
+        target,
+        key=jax.random.key(4),
+        method="fixed_key_gauss_newton",
+        constraints=unit_interval,
+    )
+    dilution = 1.0 / (1.0 + s * s)
+    print(f"fixed key: {np.asarray(fixed.params) / DILUTION_TRUTH} (dilution {dilution})")
+    np.testing.assert_allclose(np.asarray(fixed.params) / DILUTION_TRUTH, dilution, rtol=0.03)
+    result = fit(
+        diluted_image,
+        np.full(3, 0.5),
+        target,
+        key=jax.random.key(5),
+        constraints=unit_interval,
+        rtol=0.004,
+    )
+    assert result.converged, result.message
+    stderr = np.asarray(result.stderr)
+    z = (np.asarray(result.params) - DILUTION_TRUTH) / stderr
+    print(f"decorrelated: {result.num_steps} steps, stderr {stderr / DILUTION_TRUTH}, z {z}")
+    assert np.all(stderr <= 0.004 * DILUTION_TRUTH * 1.0001) and "averaged" in result.message
+    assert np.all(np.abs(z) < Z_CRIT)
+    # ... while the fixed-key answer is far outside that noise.
+    assert np.all(np.abs(np.asarray(fixed.params) - DILUTION_TRUTH) > 10 * half)
+
+
+def test_decorrelated_gauss_newton_recovers_a_cornell_wall_albedo():
+    """The red wall's albedo from a 16x16 render, within the noise of the fit.
+
+    Target: 4096 spp at the truth (another key); fit: 16-spp renders, inverse-variance
+    weights, from 0.5 gray. The error allowed: `Z_CRIT` times the fit's standard error
+    (its last step's, from the per-pixel terms), inflated for the target's noise, which
+    moves the answer by about `sqrt(2 fit_spp / target_spp)` of one step's noise (a
+    step's two halves see `fit_spp`-sample renders, the target `target_spp` samples).
+    Twelve such fits (other keys) scattered by 1.38/0.90/0.93 % around the truth (mean
+    -0.09/+0.07/+0.18 %) for a mean standard error of 1.29/0.91/0.93 %.
+    """
+    box = scenes.cornell_box((16, 16))
+    red = box.materials.names.index("left_wall")
+    truth = np.asarray(box.materials.bsdfs[red].albedo)
+    integrator = DirectLighting(strategy="light")
+    fit_spp, target_spp = 16, 4096
+    target = mcrender.render(box, integrator, spp=target_spp, key=jax.random.key(6)).image
+
+    def image_fn(p, k):
+        return mcrender.render(parameters.set(box, p), integrator, spp=fit_spp, key=k)
+
+    result = fit(
+        image_fn,
+        {"left_wall.albedo": np.full(3, 0.5)},
+        target,
+        key=jax.random.key(7),
+        constraints=unit_interval,
+        pixel_weight="inverse_variance",
+    )
+    assert result.converged, result.message
+    value = np.asarray(result.params["left_wall.albedo"])
+    sigma = np.asarray(result.stderr["left_wall.albedo"]) * np.sqrt(1 + 2 * fit_spp / target_spp)
+    print(f"red wall {value} vs {truth}: z {(value - truth) / sigma}, {result.num_steps} steps")
+    assert np.all(np.abs(value - truth) < Z_CRIT * sigma)
+    assert np.all(sigma < 0.03 * truth)  # a meaningful check: the noise is about 1 %
 
 
 # --------------------------------------------------------------------------- unbiasedness
@@ -288,6 +415,12 @@ def test_fit_error_messages():
         fit(noisy_image, START, target, key=key, constraints={"albedo": unit_interval})
     with pytest.raises(ValueError, match="decorrelate"):
         fit(noisy_image, START, target, key=key, decorrelate=True)
+    with pytest.raises(ValueError, match="damping"):
+        fit(noisy_image, START, target, key=key, method="bfgs", damping=0.1)
+    with pytest.raises(ValueError, match="inverse_variance"):
+        fit(noisy_image, START, target, key=key, method="adam", pixel_weight="inverse_variance")
+    with pytest.raises(TypeError, match="RenderResult"):
+        fit(noisy_image, START, target, key=key, pixel_weight="inverse_variance")
     with pytest.raises(TypeError, match="one array"):
         fit(lambda p, k: (noisy_image(p, k), 0.0), START, target, key=key)
     with pytest.raises(ValueError, match="finite"):
@@ -315,7 +448,14 @@ def test_fit_recovers_a_cornell_wall_albedo():
         return mcrender.render(scene, integrator, spp=4, key=k).image
 
     target = mcrender.render(box, integrator, spp=4, key=key).image
-    result = fit(image_fn, np.full(3, 0.5), target, key=key, constraints=unit_interval)
+    result = fit(
+        image_fn,
+        np.full(3, 0.5),
+        target,
+        key=key,
+        method="fixed_key_gauss_newton",
+        constraints=unit_interval,
+    )
     print(
         f"red wall: {np.asarray(result.params)} vs {np.asarray(truth)}, {result.num_steps} "
         f"steps, {result.seconds:.1f} s"
