@@ -1071,17 +1071,15 @@ def _run_optimistix(image_fn, parametrization, u0, target, weight, key, method, 
     step = eqx.filter_jit(lambda u, s, a: solver.step(fn, u, a, options, s, tags))
     terminate = eqx.filter_jit(lambda u, s, a: solver.terminate(fn, u, a, options, s, tags))
 
-    f_struct, aux_struct = jax.eval_shape(fn, u0, (target, key, jnp.float32(1.0)))
-
-    def started(scale):
-        args = (target, key, jnp.float32(scale))
-        state = solver.init(fn, u0, args, options, f_struct, aux_struct, tags)
-        u, state, loss = step(u0, state, args)  # evaluates the start; does not move
-        return args, u, state, float(loss)
-
-    # The start's loss sets the scale; the program compiled for it is the one every step runs.
-    args, u, state, loss0 = started(1.0)
-    args, u, state, _ = started(1.0 / abs(loss0) if 0 < abs(loss0) < np.inf else 1.0)
+    args = (target, key, jnp.float32(1.0))
+    f_struct, aux_struct = jax.eval_shape(fn, u0, args)
+    # One state from one `init`: its jaxprs are static parts of `step`'s arguments, and a
+    # second `init` would make new ones and compile `step` again.
+    state0 = solver.init(fn, u0, args, options, f_struct, aux_struct, tags)
+    _, _, loss0 = step(u0, state0, args)  # the start's loss sets the scale
+    loss0 = float(loss0)
+    args = (target, key, jnp.float32(1.0 / abs(loss0) if 0 < abs(loss0) < np.inf else 1.0))
+    u, state, _ = step(u0, state0, args)  # evaluates the start; does not move
     history, losses = [], []
     done, result = terminate(u, state, args)
     while not bool(done) and len(history) < opts["max_steps"]:
