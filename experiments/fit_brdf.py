@@ -12,21 +12,21 @@ from the ceiling light and the bounces, and the dark channels of the colored wal
 (0.05-0.14) are measured well enough. The fit starts from gray walls and a wrong
 sphere and recovers 16 numbers (white, red, green albedos, `kd`, `ks` RGB, exponent)
 from the image: the target uses another key and more samples per pixel than the fit.
-Pixels that see the area light are left out (`scenes.cornell_light_free_pixels`):
-their anti-aliasing noise dwarfs everything.
 
-- *Stage 1, Levenberg-Marquardt on a fixed key* (common random numbers,
-  `Scene.with_frozen_sampling()` so the objective is smooth): converges in a few
-  tens of steps, to the minimizer of `||I(θ, ξ0) - T||²`, which is **biased**: the
-  squared noise of the fixed render grows with the albedos (`I = ρ X`), and the
-  minimizer is pulled down by about `1 / (1 + CV²)` (regression dilution; `CV` the
-  pixels' relative standard error). Shown in the plot; it is 5-30 % at 16 spp.
-- *Stage 2, BFGS on the decorrelated objective* `(1/n) Σ (I(θ, ξa) - T)(I(θ, ξb) - T)`
-  with two fixed independent keys, from stage 1's result: its expectation is
-  `||E I(θ) - T||²` exactly, so the dilution is gone and what remains is the
-  fluctuation of the estimate, the **noise floor**, predicted at the answer by the
-  linearization `Cov θ ≈ H⁻¹ Jᵀ W Σ W J H⁻¹` (`J` the image Jacobian, `W` the pixel
-  mask, `Σ` the pixel variance `Var_fit / (2 FIT_SPP) + Var_target / TARGET_SPP`).
+- *`inverse.fit`'s default, decorrelated Gauss-Newton*: every step renders twice with
+  fresh keys, each render's forward-mode Jacobian against the other's residual, with
+  inverse-variance pixel weights from each render's own samples (the pixels that see
+  the area light, whose anti-aliasing noise dwarfs everything, count little). Its
+  expected step vanishes where the expected render matches the target: **no bias**;
+  what remains is the noise of the last step, the **noise floor** (`FitResult.stderr`,
+  from the step's per-pixel terms; the target's own noise adds a factor
+  `sqrt(1 + 2 FIT_SPP / TARGET_SPP)`). It stops when a step is within its noise.
+- *The contrast, Levenberg-Marquardt on a fixed key* (common random numbers,
+  `Scene.with_frozen_sampling()` so the objective is smooth, light pixels masked):
+  the minimizer of `||I(θ, ξ0) - T||²`, which is **biased**: the squared noise of the
+  fixed render grows with the albedos (`I = ρ X`), and the minimizer is pulled down by
+  about `1 / (1 + CV²)` (regression dilution; `CV` the pixels' relative standard
+  error), of either sign once parameters are coupled.
 
 **(2) BRDF space.** Phong and Blinn-Phong fitted (`mcrender.inverse.fit_brdf`,
 Levenberg-Marquardt on `f cos θ_i` over a stratified grid of direction pairs) to a
@@ -51,8 +51,8 @@ to 0.72 (Phong); the cube root trades the grazing lobe for the normal-incidence 
 
     python experiments/fit_brdf.py [--quick] [--out results] [--merl PATH]
 
-writes `fit_brdf_image.png` (loss and relative parameter error vs iteration; start,
-fitted and target images), `fit_brdf_image.csv` (one row per iteration),
+writes `fit_brdf_image.png` (loss and relative parameter error per step, both fits;
+start, fitted and target images), `fit_brdf_image.csv` (one row per iteration),
 `fit_brdf_summary.csv` (per parameter: truth, start, both stages, noise floor),
 `fit_brdf_lobes.png` and `fit_brdf_lobes.csv` (the BRDF-space fits).
 """
@@ -171,32 +171,14 @@ def component_names() -> list[str]:
     ]
 
 
-def noise_floor(image_fn, params, key, pixel_variance, mask) -> np.ndarray:
-    """Standard deviations of the fitted parameters from the linearization at `params`.
-
-    For the decorrelated estimating equation `Jᵀ W (I - T) = 0` (both renders'
-    Jacobians averaged), `δθ = -H⁻¹ Jᵀ W ε` with `H = Jᵀ W J` and `ε` the pixel noise,
-    so `Cov θ = H⁻¹ Jᵀ W Σ W J H⁻¹` with `Σ = diag(pixel_variance)`.
-    """
-    jac = jax.jit(jax.jacfwd(image_fn))(as_jax(params), key)
-    J = np.concatenate(
-        [np.asarray(jac[k], np.float64).reshape(mask.size, -1) for k in TRUTH], axis=1
-    )
-    w = np.ravel(mask).astype(np.float64)
-    H = J.T @ (w[:, None] * J)
-    M = J.T @ ((w * w * np.ravel(pixel_variance))[:, None] * J)
-    H_inv = np.linalg.pinv(H)
-    return np.sqrt(np.diag(H_inv @ M @ H_inv))
-
-
 def fit_image(args):
     quick = args.quick
     resolution = (16, 16) if quick else (64, 64)
-    fit_spp, target_spp = (4, 16) if quick else (24, 256)
+    fit_spp, target_spp = (4, 64) if quick else (24, 256)
     integrator = DirectLighting(strategy="light") if quick else PathTracer(max_depth=3)
-    lm_steps, bfgs_steps = (12, 4) if quick else (40, 150)
+    lm_steps, gn_steps = (8, 8) if quick else (40, 20)
     key = jax.random.key(args.seed)
-    k_target, k_lm, k_decorrelated, k_floor = (jax.random.fold_in(key, i) for i in range(4))
+    k_target, k_lm, k_gn, k_images = (jax.random.fold_in(key, i) for i in range(4))
 
     box = build_box(resolution)
     mask = scenes.cornell_light_free_pixels(box.camera)[..., None].astype(np.float32)
@@ -205,63 +187,64 @@ def fit_image(args):
     target = mcrender.render(box, integrator, spp=target_spp, key=k_target)
     print(f"target: {target_spp} spp in {time.perf_counter() - t0:.1f} s")
 
-    # Sampling frozen at the start guess: with a fixed key the render is then a smooth
-    # function of the parameters, and its autodiff Jacobian exact.
+    def progress(stage):
+        def callback(step, p, loss):
+            errors = " ".join(f"{k} {e:6.1%}" for k, e in relative_errors(p).items())
+            print(f"  {stage} {step:3d}  loss {loss:.4e}  {errors}", flush=True)
+
+        return callback
+
+    # The default: decorrelated Gauss-Newton, fresh keys every step, inverse-variance
+    # weights from each render's own samples (pixels that see a light count little).
+    def render_fn(p, k):
+        return mcrender.render(with_params(box, p), integrator, spp=fit_spp, key=k)
+
+    gn = fit(
+        render_fn,
+        START,
+        target.image,
+        key=k_gn,
+        constraints=CONSTRAINTS,
+        pixel_weight="inverse_variance",
+        max_steps=gn_steps,
+        callback=progress("GN"),
+    )
+    print(f"decorrelated Gauss-Newton: {gn.num_steps} steps, {gn.seconds:.1f} s, {gn.message}")
+
+    # The contrast: Levenberg-Marquardt on one fixed key (sampling frozen at the start,
+    # so that the fixed-key objective is smooth), light pixels masked: the fixed-key bias.
     base = with_params(box, as_jax(START)).with_frozen_sampling()
 
     def image_fn(p, k):
         return mcrender.render(with_params(base, p), integrator, spp=fit_spp, key=k).image
 
-    def progress(stage):
-        def callback(step, p, loss):
-            if step % 5 == 0:
-                errors = " ".join(f"{k} {e:6.1%}" for k, e in relative_errors(p).items())
-                print(f"  {stage} {step:3d}  loss {loss:.4e}  {errors}", flush=True)
-
-        return callback
-
-    common = dict(constraints=CONSTRAINTS, pixel_weight=mask)
     lm = fit(
         image_fn,
         START,
         target.image,
         key=k_lm,
+        method="fixed_key_levenberg_marquardt",
+        constraints=CONSTRAINTS,
+        pixel_weight=mask,
         max_steps=lm_steps,
-        **common,
-        callback=progress("LM"),
     )
-    print(f"LM: {lm.num_steps} steps, {lm.seconds:.1f} s, {lm.message}")
-    dec = fit(
-        image_fn,
-        lm.params,
-        target.image,
-        key=k_decorrelated,
-        method="bfgs",
-        decorrelate=True,
-        max_steps=bfgs_steps,
-        **common,
-        callback=progress("BFGS"),
-    )
-    print(f"decorrelated BFGS: {dec.num_steps} steps, {dec.seconds:.1f} s, {dec.message}")
+    print(f"fixed-key LM: {lm.num_steps} steps, {lm.seconds:.1f} s, {lm.message}")
 
-    # The noise floor at the answer: the per-pixel variance of the fit's renders (at
-    # the truth, from a host render) and of the target.
-    fit_var = mcrender.render(box, integrator, spp=fit_spp, key=k_floor).variance / fit_spp
-    pixel_var = fit_var / 2.0 + target.variance / target_spp
-    sigma = noise_floor(image_fn, dec.params, k_floor, pixel_var, mask)
-
+    # The noise floor: the standard error of Gauss-Newton's last step, from its per-pixel
+    # terms, and the target's share (`target_spp` samples against a step's 2 x `fit_spp`).
+    sigma = flatten(gn.stderr) * np.sqrt(1.0 + 2.0 * fit_spp / target_spp)
     images = {
         "start": mcrender.render(
-            with_params(box, as_jax(START)), integrator, spp=target_spp, key=k_floor
+            with_params(box, as_jax(START)), integrator, spp=target_spp, key=k_images
         ).image,
         "fitted": mcrender.render(
-            with_params(box, as_jax(dec.params)), integrator, spp=target_spp, key=k_floor
+            with_params(box, as_jax(gn.params)), integrator, spp=target_spp, key=k_images
         ).image,
         "target": target.image,
     }
     return dict(
         lm=lm,
-        dec=dec,
+        gn=gn,
         sigma=sigma,
         images=images,
         spp=(fit_spp, target_spp),
@@ -270,10 +253,14 @@ def fit_image(args):
     )
 
 
+STAGES = (("fixed_key_levenberg_marquardt", "lm"), ("gauss_newton", "gn"))
+
+
 def image_rows(result) -> list[dict]:
     rows = []
     names = component_names()
-    for stage, r in (("levenberg_marquardt", result["lm"]), ("decorrelated_bfgs", result["dec"])):
+    for stage, name in STAGES:
+        r = result[name]
         for step in range(r.num_steps + 1):
             p = {k: r.history[k][step] for k in TRUTH}
             row = dict(stage=stage, step=step, loss=r.loss[step])
@@ -285,7 +272,7 @@ def image_rows(result) -> list[dict]:
 
 def summary_rows(result) -> list[dict]:
     truth, start = flatten(TRUTH), flatten(START)
-    lm, dec = flatten(result["lm"].params), flatten(result["dec"].params)
+    lm, gn = flatten(result["lm"].params), flatten(result["gn"].params)
     sigma = result["sigma"]
     rows = []
     for i, name in enumerate(component_names()):
@@ -294,13 +281,13 @@ def summary_rows(result) -> list[dict]:
                 parameter=name,
                 truth=truth[i],
                 start=start[i],
-                levenberg_marquardt=lm[i],
-                decorrelated_bfgs=dec[i],
+                fixed_key_levenberg_marquardt=lm[i],
+                gauss_newton=gn[i],
                 relerr_lm=lm[i] / truth[i] - 1.0,
-                relerr_final=dec[i] / truth[i] - 1.0,
+                relerr_final=gn[i] / truth[i] - 1.0,
                 noise_floor_sd=sigma[i],
                 relative_noise_floor=sigma[i] / truth[i],
-                z=(dec[i] - truth[i]) / sigma[i] if sigma[i] > 0 else float("nan"),
+                z=(gn[i] - truth[i]) / sigma[i] if sigma[i] > 0 else float("nan"),
             )
         )
     return rows
@@ -312,42 +299,35 @@ def _describe(integrator) -> str:
 
 
 def plot_image_fit(result, path):
-    lm, dec = result["lm"], result["dec"]
+    """Loss and per-group parameter error per step, both fits side by side; the images."""
+    fits = [(result["gn"], "decorrelated Gauss-Newton (default)"), (result["lm"], "fixed-key LM")]
     fig = plt.figure(figsize=(15, 8.5), constrained_layout=True)
     grid = fig.add_gridspec(2, 3)
-    ax_loss, ax_err = fig.add_subplot(grid[0, 0]), fig.add_subplot(grid[0, 1:])
-    offset = lm.num_steps
-    steps_lm = np.arange(lm.num_steps + 1)
-    steps_dec = offset + np.arange(dec.num_steps + 1)
-    ax_loss.plot(steps_lm, lm.loss, "C0", label="LM, fixed key: $\\|I(θ,ξ_0)-T\\|^2/n$")
-    ax_loss.plot(steps_dec, dec.loss, "C3", label="BFGS, decorrelated: $(I_a-T)\\cdot(I_b-T)/n$")
+    ax_loss = fig.add_subplot(grid[0, 0])
+    ax_err = [fig.add_subplot(grid[0, 1]), fig.add_subplot(grid[0, 2])]
+    ax_loss.plot(result["gn"].loss, "C3.-", label="GN: $(I_a-T)\\cdot(I_b-T)/n$, fresh keys")
+    ax_loss.plot(result["lm"].loss, "C0.-", label="LM: $\\|I(θ,ξ_0)-T\\|^2/n$ (masked)")
     # The decorrelated loss estimates ||E I - T||² / n without bias: it can dip below 0.
     ax_loss.set_yscale("symlog", linthresh=1e-6)
-    ax_loss.axvline(offset, color="k", lw=0.6, ls=":")
-    ax_loss.set(xlabel="solver step", ylabel="loss (symlog)", title="loss (light pixels masked)")
+    ax_loss.set(xlabel="step", ylabel="loss (symlog)", title="loss")
     ax_loss.legend(fontsize=8)
     ax_loss.grid(True, which="both", alpha=0.3)
     relative_floor = np.abs(result["sigma"]) / np.abs(flatten(TRUTH))
-    start = 0
-    for j, k in enumerate(TRUTH):
-        for r, steps in ((lm, steps_lm), (dec, steps_dec)):
+    for ax, (r, title) in zip(ax_err, fits, strict=True):
+        start = 0
+        for j, k in enumerate(TRUTH):
             values = np.asarray(r.history[k]).reshape(r.num_steps + 1, -1)
             errors = np.max(np.abs(values / np.ravel(TRUTH[k]) - 1.0), axis=1)
-            ax_err.semilogy(steps, errors, color=f"C{j}", label=k if r is lm else None)
-        size = np.size(TRUTH[k])
-        floor = np.max(relative_floor[start : start + size])  # the group's worst channel
-        start += size
-        ax_err.axhline(floor, color=f"C{j}", lw=0.8, ls=":")
-    ax_err.axhline(0.02, color="k", lw=0.8, ls="--", label="2 %")
-    ax_err.plot([], [], color="gray", lw=0.8, ls=":", label="noise floor (1σ, worst channel)")
-    ax_err.axvline(offset, color="k", lw=0.6, ls=":")
-    ax_err.set(
-        xlabel="solver step (LM, then decorrelated BFGS)",
-        ylabel="max relative error over RGB",
-        title="parameter errors",
-    )
-    ax_err.legend(fontsize=8, ncol=3)
-    ax_err.grid(True, which="both", alpha=0.3)
+            ax.semilogy(errors, ".-", color=f"C{j}", label=k)
+            size = np.size(TRUTH[k])
+            floor = np.max(relative_floor[start : start + size])  # the group's worst channel
+            start += size
+            ax.axhline(floor, color=f"C{j}", lw=0.8, ls=":")
+        ax.axhline(0.01, color="k", lw=0.8, ls="--", label="1 %")
+        ax.plot([], [], color="gray", lw=0.8, ls=":", label="GN's noise floor (1σ)")
+        ax.set(xlabel="step", ylabel="max relative error over RGB", title=title)
+        ax.legend(fontsize=7, ncol=2)
+        ax.grid(True, which="both", alpha=0.3)
     fit_spp, target_spp = result["spp"]
     for j, name in enumerate(("start", "fitted", "target")):
         ax = fig.add_subplot(grid[1, j])
@@ -531,13 +511,13 @@ def main(argv=None):
     write_csv(args.out / "fit_brdf_summary.csv", summary)
     plot_image_fit(image, args.out / "fit_brdf_image.png")
     print(
-        f"{'parameter':10s} {'truth':>8s} {'LM':>8s} {'final':>8s} {'err LM':>8s} "
-        f"{'err':>8s} {'floor':>8s} {'z':>6s}"
+        f"{'parameter':10s} {'truth':>8s} {'LM':>8s} {'GN':>8s} {'err LM':>8s} "
+        f"{'err GN':>8s} {'floor':>8s} {'z':>6s}"
     )
     for r in summary:
         print(
-            f"{r['parameter']:10s} {r['truth']:8.4f} {r['levenberg_marquardt']:8.4f} "
-            f"{r['decorrelated_bfgs']:8.4f} {r['relerr_lm']:8.1%} {r['relerr_final']:8.1%} "
+            f"{r['parameter']:10s} {r['truth']:8.4f} {r['fixed_key_levenberg_marquardt']:8.4f} "
+            f"{r['gauss_newton']:8.4f} {r['relerr_lm']:8.1%} {r['relerr_final']:8.1%} "
             f"{r['relative_noise_floor']:8.1%} {r['z']:6.2f}"
         )
     return {"image": image, "lobes": lobes, "summary": summary}

@@ -271,39 +271,68 @@ exactly what autodiff returns. A central difference of the mean image then agree
 with `jax.grad` to float32 rounding.
 """,
     """
-mean_image = jax.jit(lambda a: jnp.mean(render_with_red(a, key)))
+mean_image = lambda a: jnp.mean(render_image(a, key))   # the jitted render from above
 h = 1e-2
-grad = jax.jit(jax.grad(mean_image))(a0)
+grad = jax.jit(jax.grad(lambda a: jnp.mean(render_with_red(a, key))))(a0)
 fd = [(mean_image(a0.at[c].add(h)) - mean_image(a0.at[c].add(-h))) / (2 * h) for c in range(3)]
 print("autodiff          ", np.asarray(grad))
 print("central difference", np.asarray(fd))
 """,
     """md:
-## Fitting the red wall's albedo from an image
+## Parameters by name
 
-The target averages renders with other keys (`TARGET_RENDERS × SPP` samples). `fit` with
-Levenberg-Marquardt on a fixed key is fast but **biased**: the fixed render's own
-squared noise grows with the albedo (`I = ρ X`) and pulls the estimate down by about
-`1 / (1 + CV²)` (regression dilution). BFGS on the *decorrelated* objective
-`(I_a - T)·(I_b - T)` with two independent keys has the expectation
-`||E I - T||²` and removes the bias; what is left is noise. Pixels that see the
-light are left out (their anti-aliasing noise is huge).
+`mcrender.parameters` reads and sets every differentiable parameter of a scene by name,
+materials and emitters alike; `set` is traceable, so it goes inside the function you
+differentiate. Materials made from one BSDF object share one parameter.
 """,
     """
+from mcrender import parameters
+print(parameters.names(box))
+print(parameters.get(box, "left_wall.albedo"), parameters.get(box, "light.emission"))
+""",
+    """md:
+## Fitting the walls from an image
+
+The target averages renders with other keys (`TARGET_RENDERS × SPP` samples). `fit`'s
+default is a **decorrelated Gauss-Newton** method: every step renders twice with fresh
+keys, and each render's forward-mode Jacobian meets the *other* render's residual, so
+the expected step vanishes where the expected image matches the target (no regression
+dilution); `pixel_weight="inverse_variance"` weights every pixel by the inverse of its
+variance, from each render's own samples. It stops when a step is within its noise and
+reports that noise (`stderr`). For contrast, the same Gauss-Newton method on **one fixed
+key** (`"fixed_key_gauss_newton"`: Jacobian and residual from the same render) fits that
+render's noise too: its albedos are pulled towards 0 by about `1 / (1 + CV²)`, `CV` the
+pixels' relative noise (regression dilution).
+""",
+    """
+walls = ("floor.albedo", "left_wall.albedo", "right_wall.albedo")
+truth = {n: np.asarray(parameters.get(box, n)) for n in walls}
 target = np.mean([render_image(a0, k) for k in jax.random.split(jax.random.key(SEED + 1), TARGET_RENDERS)],
                  axis=0)
-mask = scenes.cornell_light_free_pixels(box.camera)[..., None] * np.ones(3, np.float32)
-common = dict(constraints=inverse.unit_interval, pixel_weight=mask)
-lm = inverse.fit(render_with_red, np.full(3, 0.5), target, key=jax.random.key(SEED + 2), **common)
-dec = inverse.fit(render_with_red, lm.params, target, key=jax.random.key(SEED + 3), method="bfgs",
-                  decorrelate=True, max_steps=15 if QUICK else 50, **common)
-for name, r in (("LM, fixed key", lm), ("BFGS, decorrelated", dec)):
-    print(f"{name:20s} {np.round(np.asarray(r.params), 4)}  rel. error "
-          f"{np.round(np.asarray(r.params) / true_red - 1, 3)}  {r.num_steps} steps, {r.seconds:.1f} s")
-print(f"{'truth':20s} {true_red}")
-plt.semilogy(lm.loss, label="LM (fixed key)")
-plt.semilogy(lm.num_steps + np.arange(dec.num_steps + 1), np.abs(dec.loss), label="BFGS (decorrelated, |loss|)")
-plt.xlabel("solver step"); plt.ylabel("loss"); plt.legend(); plt.grid(True, which="both", alpha=0.3);
+start = {n: np.full(3, 0.5) for n in walls}
+
+def render_walls(p, key):
+    return mcrender.render(parameters.set(box, p), integrator, spp=SPP, key=key)
+
+gn = inverse.fit(render_walls, start, target, key=jax.random.key(SEED + 2),
+                 constraints=inverse.unit_interval, pixel_weight="inverse_variance")
+fixed = inverse.fit(lambda p, key: render_walls(p, key).image, start, target,
+                    key=jax.random.key(SEED + 3), method="fixed_key_gauss_newton",
+                    constraints=inverse.unit_interval, max_steps=10)
+print(f"Gauss-Newton: {gn.num_steps} steps, {gn.seconds:.1f} s ({gn.compile_seconds:.1f} s compiling), {gn.message}")
+for n in walls:
+    print(f"  {n:18s} {np.round(np.asarray(gn.params[n]), 4)}  truth {np.round(truth[n], 4)}  "
+          f"error {np.round(np.asarray(gn.params[n]) / truth[n] - 1, 3)}  "
+          f"stderr {np.round(np.asarray(gn.stderr[n]) / truth[n], 3)}  "
+          f"fixed key {np.round(np.asarray(fixed.params[n]) / truth[n] - 1, 3)}")
+
+def errors(r):   # the largest relative error over the walls' channels, per step
+    return [max(np.max(np.abs(r.history[n][k] / truth[n] - 1)) for n in walls) for k in range(r.num_steps + 1)]
+
+plt.semilogy(errors(gn), "o-", label="decorrelated Gauss-Newton (default)")
+plt.semilogy(errors(fixed), "s-", label="Gauss-Newton, one fixed key")
+plt.axhline(0.01, color="k", lw=0.8, ls="--")
+plt.xlabel("step"); plt.ylabel("max relative albedo error"); plt.legend(); plt.grid(True, which="both", alpha=0.3);
 """,
     """md:
 ## Fitting an analytic BRDF to tabulated data

@@ -53,11 +53,17 @@ def test_fit_brdf(tmp_path):
         assert (tmp_path / name).stat().st_size > 10_000
     rows = read_rows(tmp_path / "fit_brdf_image.csv")
     assert {"stage", "step", "loss", "white_r", "exponent", "relerr_kd"} <= set(rows[0])
-    lm = [float(r["loss"]) for r in rows if r["stage"] == "levenberg_marquardt"]
+    lm = [float(r["loss"]) for r in rows if r["stage"] == "fixed_key_levenberg_marquardt"]
     # Levenberg-Marquardt records accepted points only: its loss never increases.
     assert lm[-1] < lm[0] and np.all(np.diff(lm) <= 1e-6 * lm[0])
+    gn = [r for r in rows if r["stage"] == "gauss_newton"]
+    assert 1 <= len(gn) - 1 <= 8  # the default method: a few steps
     summary = read_rows(tmp_path / "fit_brdf_summary.csv")
     assert len(summary) == 16 and all(float(r["noise_floor_sd"]) > 0 for r in summary)
+    # Decorrelated Gauss-Newton is unbiased: every parameter within its noise floor
+    # (|z| < 4.89, a false-alarm rate of 1e-6 per parameter; fixed seed).
+    assert all(abs(float(r["z"])) < 4.89 for r in summary)
+    assert result["image"]["gn"].converged
     lobes = read_rows(tmp_path / "fit_brdf_lobes.csv")
     assert {(r["model"], r["compression"]) for r in lobes} == {
         (m, c) for m in ("Phong", "BlinnPhong") for c in ("None", "cbrt")
