@@ -467,9 +467,13 @@ def _check_inputs(image_fn, params0, target, key, method, loss):
     target = jnp.asarray(target, jnp.float32)
     if not np.all(np.isfinite(np.asarray(target))):
         raise ValueError("`target` has non-finite values (NaN or inf).")
-    if method not in DECORRELATED_METHODS:  # these check the output when they trace it
-        _check_image(jax.eval_shape(image_fn, _as_float_leaves(params0), key), target)
-    return target
+    return target  # `image_fn`'s output is checked where the methods trace it
+
+
+def _checked_image(out, target) -> Array:
+    """`_check_image`, then the image of `out`."""
+    _check_image(out, target)
+    return _image_of(out)
 
 
 def _check_image(out, target, *, need_variance: bool = False) -> None:
@@ -1057,12 +1061,12 @@ def _run_optimistix(image_fn, parametrization, u0, target, weight, key, method, 
         params = parametrization.to_params(u)
         if opts["decorrelate"]:
             r_a, r_b = (
-                _weighted_residuals(_image_of(image_fn(params, k)), target, weight)
+                _weighted_residuals(_checked_image(image_fn(params, k), target), target, weight)
                 for k in jax.random.split(key)
             )
             value = jnp.sum(r_a * r_b)
             return scale * value, value
-        r = _weighted_residuals(_image_of(image_fn(params, key)), target, weight)
+        r = _weighted_residuals(_checked_image(image_fn(params, key), target), target, weight)
         value = jnp.sum(r * r)
         return (jnp.sqrt(scale) * r if least_squares else scale * value), value
 
@@ -1122,7 +1126,7 @@ def _run_adam(image_fn, parametrization, u0, target, weight, key, method, opts, 
     lr = opts["lr"] if callable(opts["lr"]) else (lambda _, lr=opts["lr"]: lr)
 
     def surrogate(u, step_key):
-        render = lambda v, k: _image_of(image_fn(parametrization.to_params(v), k))  # noqa: E731
+        render = lambda v, k: _checked_image(image_fn(parametrization.to_params(v), k), target)  # noqa: E731
         return decorrelated_l2(render, u, target, step_key, weight=weight)
 
     @eqx.filter_jit
