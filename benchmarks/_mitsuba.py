@@ -182,3 +182,60 @@ def render(mi_scene, *, spp: int, seed: int = 0, mi=None) -> tuple[np.ndarray, f
     out = np.array(image, dtype=np.float64)
     dr.sync_thread()
     return out, time.perf_counter() - start
+
+
+def cornell_box(resolution: tuple[int, int] = (64, 64), *, max_depth: int = 8, mi=None):
+    """Mitsuba 3's own Cornell box (`mi.cornell_box()`), and the same scene rebuilt in mcrender.
+
+    The Mitsuba scene is `mi.cornell_box()` at `resolution` with a `box` reconstruction
+    filter (mcrender's box pixel filter) and a `path` integrator of `max_depth` segments
+    without roulette. The mcrender scene is rebuilt from Mitsuba's own triangles
+    (`vertex_positions_buffer`, `faces_buffer` of every shape, world space): one `Mesh`
+    per Mitsuba shape, one shared `Lambert` object per Mitsuba BSDF (`"white"`, `"red"`,
+    `"green"`), the light's area emitter as the emission of its mesh, and Mitsuba's camera
+    (eye `(0, 0, 3.9)`, vertical field of view 39.3077°). Mitsuba's `diffuse` BSDF is
+    one-sided, so every material is made one-sided (`MaterialTable.two_sided`). The light
+    shares the white BSDF object, so its reflectance is tied to the walls'.
+
+    **Returns:** `(scene, mi_scene, reflectances)`: the mcrender `Scene`, the loaded
+    Mitsuba scene, and Mitsuba's reflectances `{"white": rgb, "red": rgb, "green": rgb}`.
+    """
+    import dataclasses
+
+    from mcrender import Camera, Mesh, Scene
+    from mcrender.bsdf import Lambert
+
+    mi = setup() if mi is None else mi
+    desc = mi.cornell_box()
+    width, height = resolution
+    desc["sensor"]["film"].update(width=width, height=height, rfilter={"type": "box"})
+    desc["integrator"] = {"type": "path", "max_depth": max_depth, "rr_depth": max_depth + 1}
+    mi_scene = mi.load_dict(desc)
+    bsdfs, reflectances, meshes = {}, {}, []
+    # Mitsuba's shape order (and a merged mesh's triangle order) varies from load to load;
+    # sorted, the rebuilt scene is the same every run (and its compiled programs too).
+    shapes = sorted(mi_scene.shapes(), key=lambda s: (s.emitter() is not None, s.bsdf().id()))
+    for shape in shapes:
+        bsdf_id = shape.bsdf().id()
+        rho = np.array(mi.traverse(shape.bsdf())["reflectance.value"], np.float64).reshape(3)
+        if bsdf_id not in bsdfs:
+            bsdfs[bsdf_id] = Lambert(rho)
+            reflectances[bsdf_id] = rho
+        emitter = shape.emitter()
+        emission = None
+        if emitter is not None:
+            emission = np.array(mi.traverse(emitter)["radiance.value"], np.float64).reshape(3)
+        vertices = np.array(shape.vertex_positions_buffer(), np.float64).reshape(-1, 3)
+        faces = np.array(shape.faces_buffer(), np.int64).reshape(-1, 3)
+        triangles = vertices[faces]  # unshared vertices, triangles in lexicographic order
+        triangles = triangles[np.lexsort(triangles.reshape(-1, 9).T[::-1])]
+        vertices, faces = triangles.reshape(-1, 3), np.arange(3 * len(triangles)).reshape(-1, 3)
+        name = shape.id() if emitter is not None else bsdf_id  # "light", or the BSDF's id
+        meshes.append(Mesh(vertices, faces, bsdfs[bsdf_id], emission=emission, name=name))
+    sensor = desc["sensor"]
+    camera = Camera.look_at(
+        (0.0, 0.0, 3.9), (0.0, 0.0, 0.0), (0.0, 1.0, 0.0), fov=sensor["fov"], resolution=resolution
+    )
+    scene = Scene.from_meshes(meshes, camera=camera, name="Mitsuba 3's cornell_box()")
+    one_sided = dataclasses.replace(scene.materials, two_sided=(False,) * scene.num_materials)
+    return dataclasses.replace(scene, materials=one_sided), mi_scene, reflectances

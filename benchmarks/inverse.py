@@ -57,7 +57,7 @@ miss, is reported apart); the steady time per step; mcrender's peak memory of on
 gradient step (XLA's `memory_analysis` of `jax.jit(value_and_grad(decorrelated_l2))`,
 for both adjoints).
 
-`--gauss-newton` adds `fit(method="gauss_newton")` on one fixed key (common random
+`--gauss-newton` adds `fit(method="fixed_key_gauss_newton")` on one fixed key (common random
 numbers; forward-mode Jacobian, so `adjoint="autodiff"`: `jax.jvp` cannot go through
 the replay adjoint's `custom_vjp`): few steps, but its minimizer carries that one
 render's noise (and the regression-dilution bias `fit`'s docstring describes).
@@ -463,8 +463,8 @@ def main(argv=None) -> list[dict]:
         runs[-1]["memory"] = memory
         print(f"mcrender adam: done; load {os.getloadavg()}", flush=True)
         if args.gauss_newton:
-            runs.append(mcrender_fit(scene, target, true_albedo, args, "gauss_newton"))
-            print(f"mcrender gauss_newton: done; load {os.getloadavg()}", flush=True)
+            runs.append(mcrender_fit(scene, target, true_albedo, args, "fixed_key_gauss_newton"))
+            print(f"mcrender fixed_key_gauss_newton: done; load {os.getloadavg()}", flush=True)
     rows = [summary(run) for run in runs]
     print_table(rows)
     mitsuba = [r for r in rows if r["renderer"].startswith("Mitsuba")]
