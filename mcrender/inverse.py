@@ -523,7 +523,7 @@ class FitResult(eqx.Module):
       which runs `max_steps` steps).
     - `message`: why it stopped, in words.
     - `stderr`: decorrelated methods: the standard error of every parameter at the
-      last step (the noise of one step's estimate, the structure of `params`, numpy);
+      last step (the noise of one step's estimate, the structure of `params`);
       `None` for the others.
     """
 
