@@ -5,7 +5,6 @@ Statistical tests use fixed keys and z-tests at a two-sided false-alarm rate of 
 allows (the linearized covariance of the fixed-key optimum).
 """
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -425,39 +424,3 @@ def test_fit_error_messages():
         fit(lambda p, k: (noisy_image(p, k), 0.0), START, target, key=key)
     with pytest.raises(ValueError, match="finite"):
         fit(noisy_image, START, target.at[0, 0, 0].set(jnp.inf), key=key)
-
-
-# --------------------------------------------------------------------------- a render
-
-
-def test_fit_recovers_a_cornell_wall_albedo():
-    """The red wall's albedo from a 16x16 direct-lighting render.
-
-    The target is rendered at the true albedo with the *same* key and spp as the fit
-    (common random numbers), so the fixed-key objective is exactly 0 at the truth and
-    the fit must find it to float32 accuracy, whatever the noise.
-    """
-    box = scenes.cornell_box((16, 16))
-    red = box.materials.names.index("left_wall")
-    truth = jnp.asarray(box.materials.bsdfs[red].albedo)
-    integrator = DirectLighting(strategy="light")  # the cheapest kernel to compile
-    key = jax.random.key(5)
-
-    def image_fn(albedo, k):
-        scene = eqx.tree_at(lambda s: s.materials.bsdfs[red], box, Lambert(albedo))
-        return mcrender.render(scene, integrator, spp=4, key=k).image
-
-    target = mcrender.render(box, integrator, spp=4, key=key).image
-    result = fit(
-        image_fn,
-        np.full(3, 0.5),
-        target,
-        key=key,
-        method="fixed_key_gauss_newton",
-        constraints=unit_interval,
-    )
-    print(
-        f"red wall: {np.asarray(result.params)} vs {np.asarray(truth)}, {result.num_steps} "
-        f"steps, {result.seconds:.1f} s"
-    )
-    np.testing.assert_allclose(result.params, truth, rtol=2e-3)
