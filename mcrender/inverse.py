@@ -2,20 +2,27 @@ r"""Inverse rendering: image losses, an unbiased stochastic gradient, constraint
 
 A *fit* finds parameters `θ` (albedos, Phong `kd`, `ks`, exponents, ...) whose render
 `I(θ)` matches a target image `T`. Everything here works for any
-`image_fn(params, key) -> image`; in practice
+`image_fn(params, key) -> image`; in practice, with the parameters by name
+(`mcrender.parameters`),
 
-    image_fn = lambda p, key: mcrender.render(scene_of(p), integrator, spp=16, key=key).image
+    image_fn = lambda p, key: mcrender.render(parameters.set(scene, p), integrator,
+                                              spp=16, key=key)
 
-(`render` is differentiable when called under a trace: `jax.grad`, `jax.jvp`, `jax.jit`).
+(`render` is differentiable when called under a trace: `jax.grad`, `jax.jvp`, `jax.jit`;
+`fit` takes its `RenderResult` or its `.image`).
 
-**Two objectives.** A Monte Carlo render is a random function `I(θ, ξ)` of the random
+**Three objectives.** A Monte Carlo render is a random function `I(θ, ξ)` of the random
 numbers `ξ` (the key).
 
+- *Decorrelated least squares* (`fit`'s default, `"gauss_newton"`): a fresh pair of
+  independent renders every step, each one's Jacobian against the other's residual.
+  The expected step vanishes where `E I(θ) = T`: no bias; the answer carries the noise
+  of the last step (or of the average of the last few: `rtol`), which `fit` reports.
 - *Common random numbers*: fix the key. `θ -> I(θ, ξ0)` is then a deterministic
   function (smooth in the material parameters once `Scene.with_frozen_sampling()`
-  fixes the sampled directions), and least squares (Levenberg-Marquardt,
-  Gauss-Newton) or BFGS solve `min_θ ||I(θ, ξ0) - T||²` to convergence. Its minimizer
-  carries the noise of that one render: a fluctuation of order
+  fixes the sampled directions), and least squares (`"fixed_key_levenberg_marquardt"`,
+  `"fixed_key_gauss_newton"`) or BFGS solve `min_θ ||I(θ, ξ0) - T||²` to convergence.
+  Its minimizer carries the noise of that one render: a fluctuation of order
   `sqrt(diag((JᵀJ)⁻¹ Jᵀ Σ J (JᵀJ)⁻¹))` (`Σ` the per-pixel variance), and a *bias*:
   the render's squared noise depends on the parameters (`ρ² Var X` for `I = ρ X`), and
   the minimizer trades fit for less noise (for a lone albedo, a pull towards 0 by the
@@ -28,15 +35,16 @@ numbers `ξ` (the key).
   No fixed key, hence neither bias nor fixed noise, but the iterates fluctuate with
   the step size.
 
-**Constraints by reparametrization.** The solvers work on unconstrained `u`; each
-parameter leaf is `x = c.forward(u)` for its constraint `c`: `unit_interval`
+**Constraints by reparametrization.** The optimistix solvers and Adam work on
+unconstrained `u` (the decorrelated methods step on `x` and fall back to `u` at the
+domain's edge); each parameter leaf is `x = c.forward(u)` for its constraint `c`: `unit_interval`
 (`sigmoid`, for albedos in (0, 1)), `positive` (`softplus`), `log_positive` (`exp`,
 for Phong exponents, whose natural scale is relative), or none.
 
 Public: the losses `l2`, `relative_l2`, `decorrelated_l2`; the constraints
 `UnitInterval`, `Positive`, `LogPositive`, `Unconstrained` and their instances
-`unit_interval`, `positive`, `log_positive`, `unconstrained`; `bsdf_constraints`; `fit` and its
-`FitResult`; the BRDF-space fit `fit_brdf` with its direction grid `brdf_directions`.
+`unit_interval`, `positive`, `log_positive`, `unconstrained`; `bsdf_constraints`; `fit`, its
+`METHODS` and `FitResult`; the BRDF-space fit `fit_brdf` with its direction grid `brdf_directions`.
 """
 
 import abc
