@@ -7,11 +7,15 @@ The public API, re-exported explicitly. Modules by layer:
 - scene queries: `geometry` (BVH, photon kd-tree), `scene`, `emitters`, `camera`, `scenes`;
   `io` (scene files: meshes, Mitsuba 3 XML);
 - estimators: `integrators`, and `render` to average them into images; `image` output;
-- fitting: `inverse` (losses, optimistix fits of materials to images and to BRDF data).
+- fitting: `parameters` (a scene's differentiable parameters by name), `inverse`
+  (losses; fits of materials to images and to BRDF data);
+- `use_compilation_cache` (JAX's persistent compilation cache, `mcrender.cache`; also
+  turned on by the environment variable `MCRENDER_COMPILATION_CACHE`).
 """
 
 from mcrender import (
     bsdf,
+    cache,
     camera,
     emitters,
     frame,
@@ -21,12 +25,14 @@ from mcrender import (
     inverse,
     io,
     mc,
+    parameters,
     rng,
     scenes,
     stats,
     warp,
 )
 from mcrender import scene as scene
+from mcrender.cache import use_compilation_cache
 from mcrender.camera import Camera
 from mcrender.io import RenderSettings
 from mcrender.render import RenderResult, render, render_progressive, use_cpu_cores
@@ -42,6 +48,7 @@ __all__ = [
     "Scene",
     "SceneError",
     "bsdf",
+    "cache",
     "camera",
     "emitters",
     "frame",
@@ -52,12 +59,16 @@ __all__ = [
     "io",
     "load",
     "mc",
+    "parameters",
     "render",
     "render_progressive",
     "rng",
     "scene",
     "scenes",
     "stats",
+    "use_compilation_cache",
     "use_cpu_cores",
     "warp",
 ]
+
+cache._from_environment()

@@ -90,6 +90,8 @@ from typing import NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+from jax.interpreters import ad
+from jax.interpreters import partial_eval as pe
 
 from mcrender._typing import RGB, Array, Bool, Int, Scalar, Vec3
 from mcrender.frame import dot, safe_divide, to_local
@@ -97,8 +99,9 @@ from mcrender.integrators.base import AbstractIntegrator, Estimate, Sampler
 from mcrender.integrators.mis import power_heuristic
 from mcrender.integrators.roulette import MAX_SURVIVAL, max_component, russian_roulette
 from mcrender.integrators.wavefront import Walk, run_bounded, run_wavefront
+from mcrender.parameters import differentiable_parameters
 
-__all__ = ["ADJOINTS", "RR_MODES", "STRATEGIES", "PathTracer", "differentiable_parameters"]
+__all__ = ["ADJOINTS", "RR_MODES", "STRATEGIES", "PathTracer"]
 
 STRATEGIES = ("implicit", "explicit", "mis")
 """How emission is found: BSDF sampling only, next-event estimation, or both with MIS."""
@@ -108,6 +111,15 @@ RR_MODES = (None, "throughput", "albedo")
 
 ADJOINTS = ("autodiff", "replay")
 """Reverse mode: JAX's own (stores every vertex), or replaying each path (O(1) in depth)."""
+
+_REPLAY_FORWARD_MODE = (
+    "PathTracer(adjoint='replay') is reverse mode only (jax.grad, jax.vjp): its path-replay "
+    "adjoint is a jax.custom_vjp, which forward mode (jax.jvp, jax.jacfwd, jax.hessian, "
+    "mcrender.inverse.fit's Gauss-Newton Jacobians) cannot go through. Use "
+    "PathTracer(adjoint='autodiff') there: forward mode keeps no per-vertex values, so the "
+    "replay's memory saving does not apply to it."
+)
+"""The error for forward mode through the replay adjoint (JAX's own does not say what to do)."""
 
 
 class _Path(NamedTuple):
@@ -158,8 +170,10 @@ class PathTracer(AbstractIntegrator):
       from its random numbers and differentiates one vertex at a time, memory
       independent of the depth, about one extra forward pass of time). Both give the
       same gradient up to float rounding. Forward mode (`jax.jvp`, `jax.jacfwd`) cannot
-      go through the replay adjoint's `custom_vjp` (JAX raises): use
-      `adjoint="autodiff"` there (forward mode keeps no per-vertex values anyway).
+      go through the replay adjoint's `custom_vjp`: a `TypeError` says to use
+      `adjoint="autodiff"` there (forward mode keeps no per-vertex values anyway). (Only
+      `jax.jvp` of an already jitted render meets JAX's own message: the jit traces the
+      render without seeing the tangents.)
 
     - `lanes`: paths in flight in a concrete render's wavefront (`sample_values`;
       default 8192: on the Cornell box at 256 x 256, 4 spp, 1.00/0.94/0.86 M paths/s
@@ -218,6 +232,8 @@ class PathTracer(AbstractIntegrator):
         """
         if self.adjoint == "replay":
             parameters, rest = differentiable_parameters(scene)
+            if _in_forward_mode(parameters):
+                raise TypeError(_REPLAY_FORWARD_MODE)
             return _replay_radiance(self, parameters, rest, origin, direction, time, sampler)
         path = self._trace(scene, origin, direction, time, sampler)
         return path.radiance, {"depth": path.depth, "escaped": path.escaped}
@@ -452,27 +468,20 @@ def _camera_path(origin: Vec3, direction: Vec3, time: Scalar) -> _Path:
     )
 
 
-def _emitted_radiances(scene) -> list:
-    """The emitters' radiance arrays: point intensities, area radiance, sky radiance."""
-    lights = scene.emitters
-    pairs = ((lights.point, "intensities"), (lights.area, "radiance"), (lights.sky, "radiance"))
-    return [getattr(light, name) for light, name in pairs if light is not None]
+def _in_forward_mode(tree) -> bool:
+    """Whether a leaf of `tree` carries a `jax.jvp` tangent (at trace time; through vmaps).
 
-
-def differentiable_parameters(scene):
-    """`(parameters, rest)`: the scene's material and emitted-radiance arrays, and the rest.
-
-    `eqx.combine(parameters, rest)` is the scene. `parameters` holds every inexact array
-    of `scene.materials` and the emitters' radiances (point intensities, area-light
-    radiance, sky radiance); the geometry, emitters' included, is held fixed
-    (visibility is not differentiated).
+    Reverse mode is not forward mode: JAX's linearization (`jax.grad`, `jax.vjp`) traces
+    `LinearizeTracer`s, or in older versions `JVPTracer`s whose tangents are partial-eval
+    `JaxprTracer`s; neither counts.
     """
-    spec = jax.tree.map(lambda _: False, scene)
-    spec = eqx.tree_at(
-        lambda s: s.materials, spec, replace=jax.tree.map(eqx.is_inexact_array, scene.materials)
-    )
-    spec = eqx.tree_at(_emitted_radiances, spec, replace=[True] * len(_emitted_radiances(scene)))
-    return eqx.partition(scene, spec)
+    for x in jax.tree.leaves(tree):
+        while isinstance(x, jax.core.Tracer):
+            if isinstance(x, ad.JVPTracer) and not isinstance(x.tangent, ad.Zero | pe.JaxprTracer):
+                return True
+            # Inwards: a vmapped value's unbatched tracer, a linearized value's primal.
+            x = getattr(x, "val", getattr(x, "primal", None))
+    return False
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
