@@ -321,20 +321,22 @@ unit_interval = UnitInterval()
 positive = Positive()
 log_positive = LogPositive()
 
-_BSDF_FIELD_CONSTRAINTS = {
-    "albedo": unit_interval,
-    "kd": unit_interval,
-    "ks": unit_interval,
+DOMAIN_CONSTRAINTS = {
+    "reflectance": unit_interval,
     "exponent": log_positive,
     "scale": positive,
+    "ior": positive,
 }
+"""The natural constraint of each BSDF parameter domain (`AbstractBSDF.parameter_domains`)."""
 
 
 def bsdf_constraints(bsdf: AbstractBSDF):
     """The natural constraints of a BSDF's parameters, as a pytree prefix of `bsdf`.
 
-    `albedo`, `kd`, `ks` in (0, 1) (`unit_interval`), `exponent` on a log scale
-    (`log_positive`), `scale` positive (`positive`); other fields unconstrained.
+    Read from the model's own `parameter_domains` (`DOMAIN_CONSTRAINTS`): reflectances
+    (`albedo`, `kd`, `ks`, a mirror's `reflectance`) in (0, 1) (`unit_interval`),
+    exponents on a log scale (`log_positive`), scales and indices of refraction positive
+    (`positive`); other fields unconstrained.
 
     **Arguments:**
 
@@ -346,13 +348,17 @@ def bsdf_constraints(bsdf: AbstractBSDF):
     as `fit(..., constraints=...)` (or as part of a larger constraints pytree).
     """
     skeleton = jtu.tree_map(lambda _: None, bsdf)
-    names = [n for n in _BSDF_FIELD_CONSTRAINTS if eqx.is_array(getattr(bsdf, n, None))]
-    if not names:
+    domains = {
+        name: domain
+        for name, domain in type(bsdf).parameter_domains.items()
+        if eqx.is_array(getattr(bsdf, name, None))
+    }
+    if not domains:
         return skeleton
     return eqx.tree_at(
-        lambda b: tuple(getattr(b, n) for n in names),
+        lambda b: tuple(getattr(b, n) for n in domains),
         skeleton,
-        tuple(_BSDF_FIELD_CONSTRAINTS[n] for n in names),
+        tuple(DOMAIN_CONSTRAINTS[d] for d in domains.values()),
         is_leaf=lambda x: x is None,
     )
 

@@ -12,7 +12,7 @@ import pytest
 
 import mcrender
 from mcrender import inverse, parameters, scenes
-from mcrender.bsdf import BlinnPhong, Lambert, Measured, Phong, tabulate_merl
+from mcrender.bsdf import BlinnPhong, Dielectric, Lambert, Measured, Mirror, Phong, tabulate_merl
 from mcrender.integrators import DirectLighting
 from mcrender.inverse import (
     FitResult,
@@ -81,6 +81,14 @@ def test_bsdf_constraints_name_the_natural_domains():
     assert isinstance(phong.ks, inverse.UnitInterval)
     assert isinstance(phong.exponent, inverse.LogPositive)
     assert isinstance(bsdf_constraints(Lambert(0.5)).albedo, inverse.UnitInterval)
+    # Read from each model's parameter_domains: a mirror's reflectance, a glass's eta.
+    assert isinstance(bsdf_constraints(Mirror(0.9)).reflectance, inverse.UnitInterval)
+    assert isinstance(bsdf_constraints(Dielectric(1.5)).eta, inverse.Positive)
+    for model in (Phong(0.5, 0.3, 20.0), Lambert(0.5), Mirror(0.9), Dielectric(1.5)):
+        leaves = jax.tree.leaves(
+            bsdf_constraints(model), is_leaf=lambda x: isinstance(x, inverse.AbstractConstraint)
+        )
+        assert len(leaves) == len(type(model).parameter_domains)
 
 
 # --------------------------------------------------------------------------- a toy "render"
