@@ -62,11 +62,17 @@ Checked region by region by `benchmarks/validate_luxcore.py` (`benchmarks/RESULT
   is then the image's *bottom* row: the image read back is flipped to mcrender's raster
   order (row 0 at the top). LuxCore starts camera rays on the near plane (`cliphither`
   1e-3, its default), which no scene here comes within.
-- **Film.** `film.width/height` = the camera's resolution, pixel filter `BOX` of width
-  0.5 (radius half a pixel: every sample, and every light-tracing splat, counts in the
-  pixel it falls in, as mcrender's `box` filter), output `RGB`: the linear radiance
+- **Film.** `film.width/height` = the camera's resolution, pixel filter `NONE` (every
+  sample, and every light-tracing splat, counts in the pixel it falls in,
+  `floor(film x, y)`: mcrender's `box` filter), output `RGB`: the linear radiance
   before LuxCore's image pipeline (no tone mapping, no gamma, no denoiser; for the
   light-tracing engines the sum of the per-pixel- and per-screen-normalized radiance).
+  **Not `BOX` of width 0.5**, although that is one pixel for `PATHCPU` (which samples
+  its filter): `BIDIRCPU` splats its eye samples too, through `FilmSampleSplatter`'s
+  filter tables, and with `BOX` 0.5 these spread about a quarter of each pixel's value
+  onto its neighbours (measured: the light seen directly loses 28% of its value to the
+  rows above and below, and `validate_luxcore.py` fails by 40 standard errors there);
+  with `NONE` `BIDIRCPU`'s image of the light equals `PATHCPU`'s and mcrender's.
 - **Render.** `native.threads.count` threads (default 2, this machine's cores), no
   clamping (`path.clamping.variance.maxvalue = 0`; `BIDIRCPU` has none), the sampler
   `SOBOL` (LuxCore's default) or `RANDOM`, adaptive sampling off
@@ -83,6 +89,8 @@ Checked region by region by `benchmarks/validate_luxcore.py` (`benchmarks/RESULT
     *each subpath*, not the whole path, and LuxCore's recursive MIS weights assume every
     strategy exists, so a finite depth is not a truncated series: compare at large depths
     (32 each) against an unbounded reference, or at equal subpath lengths for speed only.
+    For mcrender's `max_depth = D`, `E = D`, `L = D - 1` is the smallest setting that makes
+    every path of `<= D` segments by all its strategies (`validate_luxcore.py`).
   - Russian roulette: `path.russianroulette.depth = rr_depth` (`None`: off, the depth set
     far beyond any path; `cap` stays LuxCore's 0.5). LuxCore's rule: survive with
     `min(max(throughput), cap)`-like probability after `rr_depth` diffuse/glossy bounces
@@ -378,8 +386,7 @@ def config_properties(
         f"sampler.{sampler.lower()}.adaptive.strength": 0.0,
         "film.width": int(width),
         "film.height": int(height),
-        "film.filter.type": "BOX",
-        "film.filter.width": 0.5,
+        "film.filter.type": "NONE",
         "film.outputs.0.type": "RGB",
         "film.outputs.0.filename": "luxcore_rgb.exr",
         "path.russianroulette.depth": NO_ROULETTE_DEPTH if rr_depth is None else int(rr_depth),
