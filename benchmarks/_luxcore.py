@@ -16,6 +16,12 @@ proxy, after which `import jax` aborts the process (`free(): invalid pointer`): 
 imported first. A Python log handler (`pyluxcore.Init(handler)`) that is still set when
 the interpreter shuts down aborts it (`PyThreadState_Get ... GIL is released`): the
 handler is reset at exit. LuxCore's log lines are kept (`log_lines()`), not printed.
+A third, with matplotlib in the same process: once pyluxcore is loaded, matplotlib's
+text rendering (FreeType glyphs, e.g. a colorbar's tick labels), Pillow's PNG writer and
+the interpreter's teardown of these objects abort it the same way (`free(): invalid
+pointer`): draw figures in a child process that never loads pyluxcore
+(`validate_luxcore.py` does), and leave with `exit(code)` (`os._exit` after flushing:
+no teardown).
 
 ## The mapping (every field of the scene is mapped exactly or refused)
 
@@ -112,6 +118,8 @@ import contextlib
 import dataclasses
 import io
 import math
+import os
+import sys
 import time
 from collections import deque
 
@@ -133,6 +141,7 @@ __all__ = [
     "LuxCoreResult",
     "LuxCoreScene",
     "config_properties",
+    "exit",
     "log_lines",
     "render",
     "scene_properties",
@@ -170,6 +179,15 @@ def setup():
 def log_lines(n: int = 50) -> list[str]:
     """The last `n` lines LuxCore logged (its configuration, warnings, timings)."""
     return [line.rstrip() for line in list(_LOG)[-n:]]
+
+
+def exit(code: int = 0):  # noqa: A001  (the process's exit, as sys.exit)
+    """Flush the output and leave without the interpreter's teardown (module docstring)."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    if _MODULE:
+        _MODULE[0].SetLogHandler(None)
+    os._exit(code)
 
 
 def _values(v):
