@@ -35,7 +35,7 @@ The smallest LuxCore setting with every strategy of every path of `≤ D` segmen
 depth-`D` image *plus* a part (non-negative, at most all) of the transport of
 `D + 1 … 2D` segments, so it lies between mcrender's depth-`D` and depth-`2D` images.
 At `D = 8` on the Cornell box that part is below about 1% of the image (mcrender's
-depth-16 image is 0.6–0.8% brighter than its depth-8 one on the walls), which these
+depth-16 image is 0.7–1.1% brighter than its depth-8 one on the walls), which these
 tests only just resolve (`benchmarks/RESULTS.md`); `--depths 8,16` adds a row where it
 is smaller still.
 
