@@ -3,7 +3,6 @@
 import argparse
 import csv
 import pathlib
-import time
 
 import matplotlib
 
@@ -29,20 +28,22 @@ def write_csv(path: pathlib.Path, rows: list[dict]) -> None:
         writer.writerows(rows)
 
 
-def equal_time(scene, integrator, key, seconds: float, probe_spp: int = 4):
-    """A render of about `seconds` (spp from a probe render's throughput) and its wall time.
+def equal_time(scene, integrator, key, seconds: float, probe_spp: int = 4, spp: int | None = None):
+    """A render of about `seconds` (spp from a probe render's throughput) and its time.
 
     The probe compiles and measures samples per second; the render then takes a multiple
     of `probe_spp` samples in chunks of `probe_spp` (the probe's compiled chunk), with
-    another key.
+    another key. With `spp` given there is no probe: exactly `spp` samples, so that a
+    `--quick` run (the tests') gives the same numbers on a loaded machine as on a quiet one.
+    The time is the render's own, without compilation (`RenderResult.seconds`).
     """
     import jax
 
     from mcrender.render import render
 
-    probe = render(scene, integrator, spp=probe_spp, key=key)
-    rate = probe_spp / max(probe.seconds, 1e-6)
-    spp = max(probe_spp, int(round(rate * seconds / probe_spp)) * probe_spp)
-    start = time.perf_counter()
+    if spp is None:
+        probe = render(scene, integrator, spp=probe_spp, key=key)
+        rate = probe_spp / max(probe.seconds, 1e-6)
+        spp = max(probe_spp, int(round(rate * seconds / probe_spp)) * probe_spp)
     result = render(scene, integrator, spp=spp, key=jax.random.fold_in(key, 1), chunk_spp=probe_spp)
-    return result, time.perf_counter() - start
+    return result, result.seconds

@@ -12,7 +12,8 @@ by multiple importance sampling (`mcrender.integrators.bdpt`).
    (next-event estimation) direct light on diffuse surfaces; `t = 1` (light paths splatted
    on the film) the caustic below the glass sphere.
 2. **Equal time**: the path tracer, the light tracer and BDPT, each for about the same
-   time (20 s, 1 s with `--quick`; spp from a measured throughput), at the same depth,
+   time (20 s, spp from a measured throughput; `--quick`: equal spp, `QUICK_SPP`), at
+   the same depth,
    against a long BDPT reference rendered with another key (its own noise subtracted,
    `RMSE² = mean((x - ref)²) - mean(Var[ref])`), per region of the image: the caustic on
    the floor, the diffuse rest, the glass sphere seen directly. Where an estimator cannot
@@ -39,8 +40,11 @@ from mcrender.integrators import LightTracer, PathTracer  # noqa: E402
 from mcrender.integrators.bdpt import BidirectionalPathTracer, strategy_images  # noqa: E402
 from mcrender.render import render  # noqa: E402
 
-QUICK = dict(size=16, depth=4, pyramid_spp=16, seconds=1.0, reference_spp=64, subdivisions=3)
+QUICK = dict(size=24, depth=4, pyramid_spp=16, seconds=1.0, reference_spp=128, subdivisions=3)
 FULL = dict(size=64, depth=5, pyramid_spp=256, seconds=20.0, reference_spp=2048, subdivisions=5)
+QUICK_SPP = {"path tracing": 16, "light tracing": 16, "BDPT": 16}
+"""`--quick` takes equal spp, not equal time, so that the tests' numbers do not depend on
+the machine's load (the CSV keeps each method's seconds)."""
 
 
 def regions(scene, reference: np.ndarray) -> dict[str, np.ndarray]:
@@ -92,7 +96,11 @@ def main(argv=None) -> list[dict]:
     ref_var = reference.variance.astype(np.float64) / reference.spp
     for m, (name, integrator) in enumerate(methods.items()):
         result, seconds = equal_time(
-            scene, integrator, jax.random.fold_in(key, 10 + m), p["seconds"]
+            scene,
+            integrator,
+            jax.random.fold_in(key, 10 + m),
+            p["seconds"],
+            spp=QUICK_SPP[name] if args.quick else None,
         )
         results[name] = result
         for region, mask in masks.items():

@@ -14,10 +14,11 @@ errors differ by scene region:
   camera through a delta surface at all (its image there is black: a zero-measure set
   for it); the path tracer sees it directly.
 
-Error at equal time: each method renders for about 20 s (1 s with `--quick`; its spp from a
-measured throughput), and the per-pixel error is its standard error, estimated from its
-own samples (both estimators are unbiased wherever they can sample; a light tracer's
-per-pixel variance comes from independent batches of light paths, `mcrender.film`).
+Error at equal time: each method renders for about 20 s (its spp from a measured
+throughput; `--quick` takes 32 spp each, for reproducible tests), and the per-pixel
+error is its standard error, estimated from its own samples (both estimators are
+unbiased wherever they can sample; a light tracer's per-pixel variance comes from
+independent batches of light paths, `mcrender.film`).
 Where the light tracer cannot sample (pixels that see a delta surface first) its error
 is its bias: those pixels are marked and reported apart.
 
@@ -42,8 +43,12 @@ from mcrender.image import tonemap  # noqa: E402
 from mcrender.integrators import LightTracer, PathTracer  # noqa: E402
 
 DEPTH = 8
-QUICK = dict(cornell=(24, 24), caustic=(32, 24), seconds=1.0, probe_spp=4)
-FULL = dict(cornell=(128, 128), caustic=(160, 120), seconds=20.0, probe_spp=8)
+QUICK = dict(
+    cornell=(24, 24), caustic=(32, 24), seconds=1.0, probe_spp=4, spp=dict(path=32, light=32)
+)
+FULL = dict(cornell=(128, 128), caustic=(160, 120), seconds=20.0, probe_spp=8, spp={})
+"""`--quick` takes fixed spp (equal samples: a light path costs about a camera path), so
+that the tests' numbers do not depend on the machine's load; a full run, equal time."""
 
 
 def first_hit_delta(scene) -> np.ndarray:
@@ -75,10 +80,9 @@ def main(argv=None) -> list[dict]:
     args = parse_args(__doc__.splitlines()[0], argv)
     sizes = QUICK if args.quick else FULL
     key = jax.random.key(args.seed)
-    cases = {
-        "cornell box": scenes.cornell_box(sizes["cornell"]),
-        "caustic": scenes.caustic(sizes["caustic"], subdivisions=4 if args.quick else 8),
-    }
+    cases = {"caustic": scenes.caustic(sizes["caustic"], subdivisions=4 if args.quick else 8)}
+    if not args.quick:  # the tests check the caustic scene's point (one compile per scene)
+        cases = {"cornell box": scenes.cornell_box(sizes["cornell"]), **cases}
     rows, panels = [], []
     for c, (name, scene) in enumerate(cases.items()):
         results = {}
@@ -87,7 +91,7 @@ def main(argv=None) -> list[dict]:
         ):
             results[method] = equal_time(
                 scene, integrator, jax.random.fold_in(key, 10 * c + m), sizes["seconds"],
-                sizes["probe_spp"],
+                sizes["probe_spp"], sizes["spp"].get(method),
             )  # fmt: skip
         path, light = results["path"][0], results["light"][0]
         unsampled = first_hit_delta(scene)

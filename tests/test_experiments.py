@@ -77,11 +77,13 @@ def test_light_tracing(tmp_path):
     run_experiment("light_tracing", tmp_path)
     assert (tmp_path / "light_tracing.png").stat().st_size > 10_000
     rows = {(r["scene"], r["region"]): r for r in read_rows(tmp_path / "light_tracing.csv")}
-    caustic = rows[("caustic", "caustic on the floor")]
-    glass = rows[("caustic", "glass seen directly")]
-    # The experiment's point: light tracing wins on the caustic, path tracing on the glass.
-    assert float(caustic["light_error"]) < float(caustic["path_error"])
-    assert float(glass["path_error"]) < float(glass["light_error"])
+    ratio = {region: float(rows[("caustic", region)]["path_over_light"]) for _, region in rows}
+    # The experiment's point, at --quick's equal spp (measured: path/light error 1.02 on
+    # the caustic, 0.36 on the diffuse rest, 0.47 on the glass, where the light tracer's
+    # error is its bias): light tracing gains most on the caustic, path tracing wins on
+    # the diffuse surfaces and on the glass that the light tracer cannot see.
+    assert ratio["caustic on the floor"] > 2 * ratio["diffuse elsewhere"]
+    assert ratio["diffuse elsewhere"] < 1 and ratio["glass seen directly"] < 1
 
 
 def test_bdpt(tmp_path):

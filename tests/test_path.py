@@ -395,7 +395,7 @@ def test_regenerated_paths_equal_the_vmapped_per_sample_kernel(cornell, integrat
             lambda key: (
                 _chunk_values(
                     cornell, integrator, key, pixels, jnp.uint32(0), 4, strata, "box", traced=traced
-                ).value
+                )[0].value
             )
         )(_key(20))
 
