@@ -42,7 +42,6 @@ Random numbers: `sampler.uniforms("emit", 5, 0)` for the emitted ray, and per ve
 from typing import NamedTuple
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 
 from mcrender import geometry
@@ -164,40 +163,18 @@ class LightTracer(AbstractIntegrator):
 
         def start(j):
             sample = camera_sample(j)
-            ray = scene.emitters.sample_le(sample.sampler.uniforms("emit", 5, 0))
-            beta_1 = ray.throughput()
-            # Off the light's surface, as a spawned ray (else it may find its own triangle).
-            scale = jnp.max(jnp.abs(ray.origin))
-            origin = geometry.offset_ray_origin(ray.origin, ray.normal, ray.direction, scale)
-            return _LightPath(
-                origin=origin,
-                direction=ray.direction,
-                beta=beta_1,
-                beta_1=beta_1,
-                active=jnp.array(True),
-                light_radiance=ray.radiance,
-                light_normal=ray.normal,
-                pdf_pos=ray.pdf_pos,
-                pdf_dir=ray.pdf_dir,
-                pmf=ray.pmf,
-                is_point=ray.is_point,
-                is_sky=ray.is_sky,
-                time=jnp.asarray(sample.time, jnp.float32),
-            )
+            return emitted_path(scene, sample.sampler, sample.time)
 
         def step(j, i, path):
             sample = camera_sample(j)
             return self._step(scene, sample.sampler, sample.margin, i, path)
 
-        idle = jax.tree.map(jnp.zeros_like, jax.eval_shape(start, jnp.int32(0)))
-        origin, direction = scene.masked_ray(False, idle.origin, idle.direction)
-        idle = idle._replace(origin=origin, direction=direction, active=jnp.array(False))
         return Walk(
             start=start,
             step=step,
             value=lambda path: jnp.zeros(3, jnp.float32),
             active=lambda path: path.active,
-            idle=idle,
+            idle=idle_path(scene),
             num_steps=self.num_segments,
             anchor=scene.faces,
         )
@@ -210,25 +187,39 @@ class LightTracer(AbstractIntegrator):
         si = scene.intersect(origin, direction, path.time)
         on_surface = path.active & ~at_light & si.hit
         splat = self._connect(scene, sampler, margin, i, path, si, at_light, on_surface)
-
-        bsdf = scene.bsdf_sample(si, sampler.uniforms("bsdf", 3, i), mode=IMPORTANCE)
-        beta = path.beta * bsdf.weight
-        extend = on_surface & (i + 2 <= self.num_segments)
-        extend = extend & (bsdf.pdf > 0) & (max_component(beta) > 0)
-        if self.rr is not None:
-            q = self._survival(scene, si, beta, path.beta_1)
-            u = sampler.uniforms("roulette", 1, i)[0]
-            decide = i + 1 >= self.rr_depth  # the path through y_i has i + 1 segments
-            extend, beta = russian_roulette(extend, beta, q, u, decide, scene.faces)
-        origin, direction = scene.masked_ray(extend, si.spawn_ray(bsdf.wi), bsdf.wi)
+        scattered = self._scatter(scene, sampler, i, path, si, on_surface)
         # The emitted ray goes on from y_0 unchanged (if a second segment is allowed).
         keep = at_light & path.active & (self.num_segments >= 2)
         return path._replace(
-            origin=jnp.where(keep, path.origin, origin),
-            direction=jnp.where(keep, path.direction, direction),
-            beta=jnp.where(keep, path.beta, jnp.where(extend, beta, 0.0)),
-            active=keep | extend,
+            origin=jnp.where(keep, path.origin, scattered.origin),
+            direction=jnp.where(keep, path.direction, scattered.direction),
+            beta=jnp.where(keep, path.beta, scattered.beta),
+            active=keep | scattered.active,
         ), splat
+
+    def _scatter(self, scene, sampler, k, path: _LightPath, si, on_surface) -> _LightPath:
+        """The light path after vertex `y_k` (the hit `si`): the adjoint BSDF sampled for
+        the next ray, extended iff a path through `y_{k+1}` can still reach the camera
+        (`k + 2 <= num_segments`), roulette from `rr_depth` on. Photon tracing
+        (`mcrender.integrators.photons`) continues its paths with this too.
+
+        Random numbers `"bsdf"` (3) and `"roulette"` (1) at bounce `k`. Returns the path
+        with its next ray (switched off if it ends), throughput (0 if it ends) and
+        `active`.
+        """
+        bsdf = scene.bsdf_sample(si, sampler.uniforms("bsdf", 3, k), mode=IMPORTANCE)
+        beta = path.beta * bsdf.weight
+        extend = on_surface & (k + 2 <= self.num_segments)
+        extend = extend & (bsdf.pdf > 0) & (max_component(beta) > 0)
+        if self.rr is not None:
+            q = self._survival(scene, si, beta, path.beta_1)
+            u = sampler.uniforms("roulette", 1, k)[0]
+            decide = k + 1 >= self.rr_depth  # the path through y_k has k + 1 segments
+            extend, beta = russian_roulette(extend, beta, q, u, decide, scene.faces)
+        origin, direction = scene.masked_ray(extend, si.spawn_ray(bsdf.wi), bsdf.wi)
+        return path._replace(
+            origin=origin, direction=direction, beta=jnp.where(extend, beta, 0.0), active=extend
+        )
 
     def _connect(self, scene, sampler, margin, i, path, si, at_light, on_surface) -> Splats:
         r"""The splat `(p, C_i)` of vertex `y_i`'s connection to the camera (0 if none)."""
@@ -292,3 +283,53 @@ class LightTracer(AbstractIntegrator):
             )
             value = max_component(albedo)
         return jnp.minimum(value, MAX_SURVIVAL)
+
+
+def emitted_path(scene, sampler, time) -> _LightPath:
+    """A light path about to trace its emitted ray (`Emitters.sample_le`, uniforms `"emit"`).
+
+    The ray starts off the light's surface, as a spawned ray (else it may find its own
+    triangle); `beta = beta_1` is the emitted ray's throughput `L_e |cos θ_0| / (p_A p_ω)`.
+    Shared by light tracing and photon tracing.
+    """
+    ray = scene.emitters.sample_le(sampler.uniforms("emit", 5, 0))
+    beta_1 = ray.throughput()
+    scale = jnp.max(jnp.abs(ray.origin))
+    origin = geometry.offset_ray_origin(ray.origin, ray.normal, ray.direction, scale)
+    return _LightPath(
+        origin=origin,
+        direction=ray.direction,
+        beta=beta_1,
+        beta_1=beta_1,
+        active=jnp.array(True),
+        light_radiance=ray.radiance,
+        light_normal=ray.normal,
+        pdf_pos=ray.pdf_pos,
+        pdf_dir=ray.pdf_dir,
+        pmf=ray.pmf,
+        is_point=ray.is_point,
+        is_sky=ray.is_sky,
+        time=jnp.asarray(time, jnp.float32),
+    )
+
+
+def idle_path(scene) -> _LightPath:
+    """An ended light path whose ray is switched off (`Walk.idle`)."""
+    zero, z3 = jnp.zeros((), jnp.float32), jnp.zeros(3, jnp.float32)
+    origin, direction = scene.masked_ray(False, z3, z3)
+    off = jnp.array(False)
+    return _LightPath(
+        origin=origin,
+        direction=direction,
+        beta=z3,
+        beta_1=z3,
+        active=off,
+        light_radiance=z3,
+        light_normal=z3,
+        pdf_pos=zero,
+        pdf_dir=zero,
+        pmf=zero,
+        is_point=off,
+        is_sky=off,
+        time=zero,
+    )
