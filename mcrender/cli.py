@@ -1,7 +1,7 @@
 """The `mcrender` command line: render a scene, or run the experiments.
 
     mcrender render [SCENE | cornell-box] [-D NAME=VALUE]
-                    [--integrator path|light|ao|direct|radiosity]
+                    [--integrator path|light|photon|sppm|ao|direct|radiosity]
                     [--spp N] [--resolution WxH] [--max-depth D|inf] [--roulette] [--filter F]
                     [--camera auto|file] [--view DIR] [--look-from P] [--look-at P] [--fov DEG]
                     [--sky RADIANCE] [--headlight [BRIGHTNESS]] [--seed S] [--out FILE] [--stderr]
@@ -22,7 +22,7 @@ import time
 import warnings
 
 BUILTIN_SCENES = ("cornell-box", "cornell-spheres", "caustic", "ao-scene", "large-mesh")
-INTEGRATORS = ("path", "light", "ao", "direct", "radiosity")
+INTEGRATORS = ("path", "light", "photon", "sppm", "ao", "direct", "radiosity")
 EXPERIMENTS_DIR = pathlib.Path(__file__).resolve().parent.parent / "experiments"
 VIEWS = {
     "front": (0.0, 0.0, 1.0),
@@ -175,9 +175,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--max-depth",
         type=_depth,
         default=None,
-        help="path, light: the largest number of path segments, or inf (or -1, Mitsuba's "
-        "spelling) for "
-        "no limit, which turns Russian roulette on (default: the scene file's, else 8)",
+        help="path, light, photon, sppm: the largest number of path segments, or inf (or -1, "
+        "Mitsuba's spelling) for no limit, which turns Russian roulette on (default: the scene "
+        "file's, else 8)",
     )
     r.add_argument(
         "--roulette",
@@ -198,6 +198,43 @@ def build_parser() -> argparse.ArgumentParser:
         choices=FILTERS,
         default=None,
         help="the pixel filter (default: the scene file's, else box)",
+    )
+    photon = r.add_argument_group("photon mapping (--integrator photon, sppm)")
+    photon.add_argument(
+        "--photons",
+        type=_positive,
+        default=200_000,
+        help="photon: light paths traced for the global map and for the caustic map; sppm: "
+        "light paths per pass (--spp passes). Default 200000",
+    )
+    photon.add_argument(
+        "--photon-k",
+        type=_positive,
+        default=50,
+        help="photon: photons per density estimate (k nearest neighbours; default 50)",
+    )
+    photon.add_argument(
+        "--gather-rays",
+        type=_positive,
+        default=16,
+        help="photon: final-gather rays per camera sample (default 16)",
+    )
+    photon.add_argument(
+        "--no-final-gather",
+        action="store_true",
+        help="photon: show the global photon map directly at the visible points",
+    )
+    photon.add_argument(
+        "--alpha",
+        type=float,
+        default=2.0 / 3.0,
+        help="sppm: the fraction of new photons kept each pass, in (0, 1) (default 2/3)",
+    )
+    photon.add_argument(
+        "--radius",
+        type=float,
+        default=None,
+        help="sppm: the initial gather radius in scene units (default: from a pilot pass)",
     )
     r.add_argument(
         "--patch-resolution",
@@ -488,6 +525,8 @@ def _integrator(args, scene, plan):
             rr="throughput" if plan["roulette"] else None,
             rr_depth=plan["rr_depth"],
         )
+    if args.integrator in ("photon", "sppm"):
+        return _photon_integrator(args, scene, plan)
     if args.integrator == "ao":
         from mcrender.integrators.ao import AmbientOcclusion
 
@@ -497,6 +536,45 @@ def _integrator(args, scene, plan):
 
         return DirectLighting(strategy=args.strategy or "mis")
     return _radiosity(scene, args, plan)
+
+
+def _photon_integrator(args, scene, plan):
+    """`photon`: a `PhotonMapper` with its maps traced (prepared); `sppm`: the settings."""
+    import jax
+
+    from mcrender.integrators.photon_mapping import PhotonMapper
+    from mcrender.integrators.sppm import StochasticPPM
+
+    depth = dict(
+        max_depth=plan["max_depth"],
+        rr="throughput" if plan["roulette"] else None,
+        rr_depth=plan["rr_depth"],
+    )
+    if args.integrator == "sppm":
+        return StochasticPPM(
+            photons_per_pass=args.photons,
+            alpha=args.alpha,
+            initial_radius=args.radius,
+            pixel_filter=plan["pixel_filter"],
+            **depth,
+        )
+    mapper = PhotonMapper(
+        photons=args.photons,
+        caustic_photons=args.photons,
+        k=args.photon_k,
+        gather_rays=args.gather_rays,
+        final_gather=not args.no_final_gather,
+        **depth,
+    )
+    start = time.perf_counter()
+    mapper = mapper.prepare(scene, jax.random.key(plan["seed"]))
+    caustic = mapper.caustic_map.num_stored if mapper.caustic_map is not None else 0
+    print(
+        f"photon maps: {mapper.global_map.num_stored:,} global, {caustic:,} caustic photons "
+        f"({time.perf_counter() - start:.1f} s)",
+        file=sys.stderr,
+    )
+    return mapper
 
 
 def _radiosity(scene, args, plan):
@@ -562,14 +640,25 @@ def cmd_render(args) -> int:
             )
         integrator = _integrator(args, scene, plan)
         start = time.perf_counter()
-        result = render(
-            scene,
-            integrator,
-            spp=plan["spp"],
-            key=jax.random.key(plan["seed"]),
-            pixel_filter=plan["pixel_filter"],
-            progress=not args.quiet,
-        )
+        if args.integrator == "sppm":
+            from mcrender.integrators.sppm import render_progressive_photons
+
+            result = render_progressive_photons(
+                scene,
+                integrator,
+                passes=plan["spp"],
+                key=jax.random.key(plan["seed"]),
+                progress=not args.quiet,
+            )
+        else:
+            result = render(
+                scene,
+                integrator,
+                spp=plan["spp"],
+                key=jax.random.key(plan["seed"]),
+                pixel_filter=plan["pixel_filter"],
+                progress=not args.quiet,
+            )
     except (CommandError, SceneError, ValueError) as error:
         print(f"mcrender: {error}", file=sys.stderr)
         return 2
@@ -584,7 +673,7 @@ def cmd_render(args) -> int:
         "pixel_filter": plan["pixel_filter"],
         **(
             {"max_depth": plan["max_depth"] or "inf", "roulette": plan["roulette"]}
-            if args.integrator == "path"
+            if args.integrator in ("path", "photon", "sppm")
             else {}
         ),
         "render_seconds": f"{result.seconds:.3f}",

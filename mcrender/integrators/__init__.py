@@ -5,6 +5,8 @@
 - `direct`: direct illumination (light, BSDF, cosine sampling and MIS), `mis` the heuristics;
 - `path`: path tracing (implicit, explicit, MIS; maximum depth and Russian roulette);
 - `light`: light tracing (paths from the lights, splatted through the camera);
+- `photons`, `photon_mapping`, `sppm`: photon tracing and photon maps, Jensen's photon
+  mapping (NEE, caustic map, final gather), stochastic progressive photon mapping;
 - `wavefront`, `roulette`: what the random walks share (scheduling, Russian roulette);
 - `radiosity`: patches, Monte Carlo form factors, the linear solves.
 """
@@ -16,8 +18,11 @@ from mcrender.integrators import (
     light,
     mis,
     path,
+    photon_mapping,
+    photons,
     radiosity,
     roulette,
+    sppm,
     wavefront,
 )
 from mcrender.integrators.ao import AmbientOcclusion
@@ -25,7 +30,10 @@ from mcrender.integrators.base import AbstractIntegrator, CameraSample, Estimate
 from mcrender.integrators.direct import DirectLighting
 from mcrender.integrators.light import LightTracer
 from mcrender.integrators.path import PathTracer
+from mcrender.integrators.photon_mapping import PhotonMapper
+from mcrender.integrators.photons import PhotonMap, trace_photons
 from mcrender.integrators.radiosity import RadiosityIntegrator
+from mcrender.integrators.sppm import StochasticPPM, render_progressive_photons
 
 __all__ = [
     "AbstractIntegrator",
@@ -35,16 +43,24 @@ __all__ = [
     "Estimate",
     "LightTracer",
     "PathTracer",
+    "PhotonMap",
+    "PhotonMapper",
     "RadiosityIntegrator",
     "Sampler",
     "Splats",
+    "StochasticPPM",
     "ao",
     "density",
     "direct",
     "light",
     "mis",
     "path",
+    "photon_mapping",
+    "photons",
     "radiosity",
+    "render_progressive_photons",
     "roulette",
+    "sppm",
+    "trace_photons",
     "wavefront",
 ]
