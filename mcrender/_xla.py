@@ -8,12 +8,16 @@ ray's origin offset (`nextafter` and all) three times, once per coordinate.
 `materialize` is the identity, computed once into buffers that later fusions read.
 (`jax.lax.optimization_barrier` is dropped by XLA CPU, and a conditional whose
 branches are identical is folded, hence the zeros in the branch never taken.)
+
+A reduction (`jnp.sum`) is vectorized differently for different batch shapes, which
+changes its last bit: a per-sample sum inside a batched kernel then depends on the
+chunk size or the device count. `ordered_sum` adds in a fixed order instead.
 """
 
 import jax
 import jax.numpy as jnp
 
-__all__ = ["materialize"]
+__all__ = ["materialize", "ordered_sum"]
 
 
 def materialize(tree, anchor):
@@ -29,3 +33,21 @@ def materialize(tree, anchor):
     """
     token = jnp.ravel(anchor)[0] >= 0
     return jax.lax.cond(token, lambda x: x, lambda x: jax.tree.map(jnp.zeros_like, x), tree)
+
+
+def ordered_sum(x, axis: int = -1):
+    """`Σ x` along `axis` in a fixed order, bitwise the same for any batch shape.
+
+    A pairwise tree of elementwise additions (the axis zero-padded to a power of two,
+    then halved `log2 n` times): no reduction for XLA to vectorize by the batch shape.
+    """
+    x = jnp.moveaxis(jnp.asarray(x), axis, -1)
+    n = x.shape[-1]
+    if n == 0:
+        return jnp.zeros(x.shape[:-1], x.dtype)
+    width = 1 << (n - 1).bit_length()
+    x = jnp.pad(x, [(0, 0)] * (x.ndim - 1) + [(0, width - n)])
+    while x.shape[-1] > 1:
+        half = x.shape[-1] // 2
+        x = x[..., :half] + x[..., half:]
+    return x[..., 0]

@@ -1,10 +1,11 @@
-"""`mcrender._xla.materialize`: the identity, traced or not, batched or not, differentiable."""
+"""`mcrender._xla`: `materialize` is the identity (traced or not, batched or not,
+differentiable); `ordered_sum` is the sum, bitwise the same for any batch shape."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mcrender._xla import materialize
+from mcrender._xla import materialize, ordered_sum
 
 
 def test_materialize_is_the_identity_under_jit_vmap_and_grad():
@@ -19,3 +20,14 @@ def test_materialize_is_the_identity_under_jit_vmap_and_grad():
     np.testing.assert_array_equal(batched, x * 2.0)
     grad = jax.grad(lambda y: jnp.sum(materialize(y**2, anchor)))(x)
     np.testing.assert_allclose(grad, 2.0 * x)
+
+
+def test_ordered_sum_is_the_sum_and_does_not_depend_on_the_batch_shape():
+    x = jax.random.uniform(jax.random.key(3), (24, 37), jnp.float32)
+    total = jax.jit(ordered_sum)(x)
+    np.testing.assert_allclose(total, np.asarray(x, np.float64).sum(axis=-1), rtol=1e-6)
+    # Each row's sum is the same bits in a batch of 24, of 5, or alone.
+    np.testing.assert_array_equal(jax.jit(ordered_sum)(x[:5]), total[:5])
+    np.testing.assert_array_equal(jax.vmap(jax.jit(ordered_sum))(x[:, None])[:, 0], total)
+    np.testing.assert_array_equal(ordered_sum(x.T, axis=0), total)
+    assert ordered_sum(jnp.zeros((4, 0))).shape == (4,)

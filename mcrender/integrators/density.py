@@ -60,6 +60,7 @@ weights.
 import jax.numpy as jnp
 
 from mcrender._typing import Array, Float
+from mcrender._xla import ordered_sum
 
 __all__ = ["CORRECTIONS", "KERNELS", "disc_kernel", "fixed_radius_estimate", "knn_estimate"]
 
@@ -110,10 +111,14 @@ def disc_kernel(
 
 
 def _weighted_sum(weights, kernel_values):
-    """`Σ_p w_p K_p` over the last axis, terms with `K_p = 0` dropped (NaN-safe)."""
+    """`Σ_p w_p K_p` over the last axis, terms with `K_p = 0` dropped (NaN-safe).
+
+    In a fixed order (`ordered_sum`): a photon mapper's image stays bitwise the same
+    for any chunking and device count.
+    """
     weights = jnp.asarray(weights)
     terms = jnp.where(kernel_values > 0, weights * kernel_values, 0.0)
-    return jnp.sum(terms, axis=-1)
+    return ordered_sum(terms, axis=-1)
 
 
 def fixed_radius_estimate(

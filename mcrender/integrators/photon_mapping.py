@@ -85,7 +85,7 @@ import jax.numpy as jnp
 
 from mcrender import rng
 from mcrender._typing import RGB, Array, Bool, Int, Scalar, Vec3
-from mcrender._xla import materialize
+from mcrender._xla import materialize, ordered_sum
 from mcrender.bsdf import RADIANCE
 from mcrender.frame import dot, safe_divide
 from mcrender.geometry import knn
@@ -496,7 +496,7 @@ class PhotonMapper(AbstractIntegrator):
             return jnp.where(ok & hit.found, bsdf.weight * hit.beta * value, 0.0)
 
         values = jax.vmap(gather)(jnp.arange(G, dtype=jnp.int32))
-        return jnp.sum(values, axis=0) / G
+        return ordered_sum(values, axis=0) / G
 
 
 def _check_int(name: str, value, least: int) -> None:

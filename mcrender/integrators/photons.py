@@ -48,8 +48,10 @@ and camera samples never share numbers.
 import os
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, PartitionSpec
 
 from mcrender._typing import RGB, Array, Bool, Float, Int, Vec3
 from mcrender.frame import dot
@@ -220,12 +222,29 @@ def _photon_walk(scene, tracer: LightTracer, key, pass_index, first, num_paths, 
     )
 
 
+def _device_mesh() -> Mesh:
+    """Every JAX device along one axis, `"paths"` (`mcrender.use_cpu_cores` makes several)."""
+    return Mesh(np.asarray(jax.devices()), ("paths",))
+
+
 @eqx.filter_jit
 def _trace_batch(scene, tracer, key, pass_index, first, paths, caustic, min_depth, batch, lanes):
-    """The photon slots `(batch, steps, ...)` of paths `first ... first + batch - 1`."""
-    walk = _photon_walk(scene, tracer, key, pass_index, first, paths, caustic, min_depth)
-    _, photons = run_wavefront(walk, batch, lanes)
-    return photons
+    """The photon slots `(batch, steps, ...)` of paths `first ... first + batch - 1`.
+
+    The batch is split evenly over the devices, each tracing its own paths
+    (`shard_map`: no cross-device work), so the slots are the same on any device count.
+    """
+    mesh = _device_mesh()
+    per_device = batch // mesh.size
+
+    def local(offset):
+        start = first + offset[0]
+        walk = _photon_walk(scene, tracer, key, pass_index, start, paths, caustic, min_depth)
+        return run_wavefront(walk, per_device, lanes)[1]
+
+    offsets = jnp.arange(mesh.size, dtype=jnp.int32) * per_device
+    spec = PartitionSpec("paths")
+    return jax.shard_map(local, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)(offsets)
 
 
 def trace_photons(
@@ -262,8 +281,9 @@ def trace_photons(
       passes use fresh ones).
     - `capacity`: rows of the photon arrays (`≥` the stored count; default
       `photon_capacity(stored)`).
-    - `batch_paths`: paths per compiled batch (default: as many as fit a ~53 MB emit
-      buffer, at most 65,536); the map does not depend on it.
+    - `batch_paths`: paths per compiled batch at most (default: as many as fit a ~53 MB
+      emit buffer, at most 65,536; batches are made equal, a multiple of the device
+      count); the map does not depend on it, nor on the devices.
     - `lanes`: paths in flight in a batch's wavefront.
     - `memory_limit`: bytes the maps may take (default `available_memory()`).
 
@@ -303,7 +323,11 @@ def _photon_tracer(
         )
     if batch_paths is None:
         batch_paths = min(1 << 16, max(256, _RECORDS_PER_BATCH // steps))
-    return tracer, min(_check_positive_int("batch_paths", batch_paths), num_paths)
+    batch = min(_check_positive_int("batch_paths", batch_paths), num_paths)
+    # Batches of equal size (the last one is not mostly idle), a multiple of the devices.
+    batches = -(-num_paths // batch)
+    devices = jax.device_count()
+    return tracer, -(-num_paths // (batches * devices)) * devices
 
 
 def _trace_stored(scene, tracer, key, num_paths, kind, min_depth, pass_index, batch, lanes, limit):
@@ -322,7 +346,7 @@ def _trace_stored(scene, tracer, key, num_paths, kind, min_depth, pass_index, ba
             caustic,
             jnp.int32(min_depth),
             batch,
-            min(lanes, batch),
+            min(lanes, batch // jax.device_count()),
         )
         valid = np.asarray(slots.store).reshape(-1)
         for name, parts in arrays.items():

@@ -69,8 +69,10 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import PartitionSpec
 
 from mcrender import rng
+from mcrender._xla import ordered_sum
 from mcrender.film import Strata, camera_sample, make_filter
 from mcrender.geometry import knn, radius_search
 from mcrender.integrators.path import RR_MODES
@@ -83,6 +85,7 @@ from mcrender.integrators.photon_mapping import (
 )
 from mcrender.integrators.photons import (
     _as_map,
+    _device_mesh,
     _photon_tracer,
     _trace_stored,
     available_memory,
@@ -196,10 +199,28 @@ def _image(state: _State, height: int, width: int) -> np.ndarray:
     return ((state.direct + photons) / n).reshape(height, width, 3).astype(np.float32)
 
 
+def _per_device(fn, *sharded):
+    """`fn(*sharded)` with the leading axis of every argument split over the devices.
+
+    Each device evaluates its own rows (`shard_map`, as `render` does for pixels); the
+    leading axis must be a multiple of the device count (`_padded_pixels`).
+    """
+    spec = PartitionSpec("paths")
+    return jax.shard_map(fn, mesh=_device_mesh(), in_specs=spec, out_specs=spec, check_vma=False)(
+        *sharded
+    )
+
+
+def _padded_pixels(num_pixels: int) -> jax.Array:
+    """The pixel indices, padded (last pixel repeated) to a multiple of the device count."""
+    devices = jax.device_count()
+    padded = -(-num_pixels // devices) * devices
+    return jnp.minimum(jnp.arange(padded, dtype=jnp.uint32), num_pixels - 1)
+
+
 @eqx.filter_jit
-def _visible_points(scene, sppm: StochasticPPM, key, pass_index, strata):
+def _visible_points(scene, sppm: StochasticPPM, key, pass_index, strata, pixels):
     """Every pixel's camera sample `pass_index` to its visible point: `(vp, L_d)`."""
-    width, height = scene.camera.resolution
     D = sppm.num_segments
     filt = make_filter(sppm.pixel_filter)
 
@@ -213,43 +234,51 @@ def _visible_points(scene, sppm: StochasticPPM, key, pass_index, strata):
         nee = direct_lighting(scene, sample.sampler, vp.si, c - 1, vp.found & (c + 1 <= D))
         return vp, vp.emitted + vp.beta * nee
 
-    return jax.vmap(one)(jnp.arange(width * height, dtype=jnp.uint32))
+    return _per_device(jax.vmap(one), pixels)
 
 
 @eqx.filter_jit
 def _gathered(scene, sppm: StochasticPPM, pmap, vp, radius):
     """Each pixel's photons within `radius` of its visible point: `(Φ_i, M_i, overflow)`."""
     D = sppm.num_segments
-    ball = radius_search(pmap.tree, vp.si.position, radius, sppm.max_lookup)
 
     def one(vp_one, index, count, overflow):
         si, c = vp_one.si, vp_one.segments
         same_surface, direction, power, depth = photon_mask(pmap, index, si, si.wo)
         ok = same_surface & (depth <= D - c)
         weights = reflected_weights(scene, si, si.wo, direction, power, ok)  # (3, m)
-        listed = jnp.sum((index >= 0).astype(jnp.float32))
+        listed = ordered_sum((index >= 0).astype(jnp.float32))
         scale = jnp.where(overflow, count.astype(jnp.float32) / jnp.maximum(listed, 1.0), 1.0)
-        flux = vp_one.beta * jnp.sum(weights, axis=1) * scale
-        found = jnp.sum(same_surface.astype(jnp.float32)) * scale
+        flux = vp_one.beta * ordered_sum(weights, axis=1) * scale
+        found = ordered_sum(same_surface.astype(jnp.float32)) * scale
         live = vp_one.found
         return jnp.where(live, flux, 0.0), jnp.where(live, found, 0.0), overflow & live
 
-    return jax.vmap(one)(vp, ball.index, ball.count, ball.overflow)
+    def local(vp, radius):
+        ball = radius_search(pmap.tree, vp.si.position, radius, sppm.max_lookup)
+        return jax.vmap(one)(vp, ball.index, ball.count, ball.overflow)
+
+    return _per_device(local, vp, radius)
 
 
 @eqx.filter_jit
 def _pilot_radius(pmap, vp, k: int):
     """The distance from each visible point to its `k`-th nearest pilot photon (inf: none)."""
-    neighbours = knn(pmap.tree, vp.si.position, k)
-    return jnp.where(vp.found, neighbours.radius, jnp.inf)
+
+    def local(vp):
+        neighbours = knn(pmap.tree, vp.si.position, k)
+        return jnp.where(vp.found, neighbours.radius, jnp.inf)
+
+    return _per_device(local, vp)
 
 
-def _initial_radius(sppm, scene, pilot, vp) -> np.ndarray:
-    """`R_0` per pixel: the setting, or the pilot's `initial_k`-th neighbour distance."""
-    pixels = vp.found.shape[0]
+def _initial_radius(sppm, scene, pilot, vp, pixels: int) -> np.ndarray:
+    """`R_0` of the first `pixels` visible points: the setting, or the pilot's
+    `initial_k`-th neighbour distance (the median of the others where there is none)."""
     if sppm.initial_radius is not None:
         return np.full(pixels, float(sppm.initial_radius))
-    radius = np.asarray(_pilot_radius(pilot, vp, min(sppm.initial_k, pilot.capacity)), np.float64)
+    k = min(sppm.initial_k, pilot.capacity)
+    radius = np.asarray(_pilot_radius(pilot, vp, k), np.float64)[:pixels]
     finite = np.isfinite(radius) & (radius > 0)
     if finite.any():
         fallback = float(np.median(radius[finite]))
@@ -317,18 +346,19 @@ def render_progressive_photons(
     state = None
     overflows = 0
     result = None
+    padded = _padded_pixels(pixels)
     for i in range(passes):
-        vp, direct = _visible_points(scene, sppm, key, jnp.uint32(i), strata)
+        vp, direct = _visible_points(scene, sppm, key, jnp.uint32(i), strata, padded)
         if state is None:
-            radius0 = _initial_radius(sppm, scene, pilot, vp)
+            radius0 = _initial_radius(sppm, scene, pilot, vp, pixels)
             z = np.zeros(pixels)
             state = _State(z, np.zeros((pixels, 3)), radius0, np.zeros((pixels, 3)),
                            np.zeros(pixels, np.int64), 0)  # fmt: skip
         pmap, capacity = photon_pass(photon_key, i, capacity)
-        flux, found, overflow = _gathered(
-            scene, sppm, pmap, vp, jnp.asarray(state.radius, jnp.float32)
-        )
-        overflows += int(np.asarray(overflow).sum())
+        radius = np.concatenate([state.radius, state.radius[-1:].repeat(len(padded) - pixels)])
+        flux, found, overflow = _gathered(scene, sppm, pmap, vp, jnp.asarray(radius, jnp.float32))
+        flux, found, direct = (np.asarray(x)[:pixels] for x in (flux, found, direct))
+        overflows += int(np.asarray(overflow)[:pixels].sum())
         state = _update(state, sppm.alpha, flux, found, direct)
         compiling = compile_seconds() - compiled_before
         result = RenderResult(
