@@ -65,3 +65,27 @@ def test_fit_brdf(tmp_path):
     # The GGX paint is outside both families: no fit is exact, every fit beats no model.
     assert all(0.05 < float(r["relative_rms_error"]) < 1.0 for r in lobes)
     assert set(result) == {"image", "lobes", "summary"}
+
+
+def test_photon_mapping(tmp_path):
+    result = run_experiment("photon_mapping", tmp_path)
+    assert (tmp_path / "photon_mapping.png").stat().st_size > 10_000
+    tradeoff = read_rows(tmp_path / "photon_mapping_tradeoff.csv")
+    assert {"paths", "k", "relative_bias_rms", "relative_std", "theory_std"} <= set(tradeoff[0])
+    # Noise against blur: at every photon count the noise of a lookup falls with k, as
+    # 1/sqrt(k - 2) (8 maps: each standard deviation is known to ~25 %; k = 4 has a heavy
+    # tail and is left out of the comparison).
+    for paths in {r["paths"] for r in tradeoff}:
+        rows = sorted((r for r in tradeoff if r["paths"] == paths), key=lambda r: int(r["k"]))
+        std = np.array([float(r["relative_std"]) for r in rows])
+        theory = np.array([float(r["theory_std"]) for r in rows])
+        assert std[-1] < std[0] / 3
+        assert np.all(np.abs(std[1:] / theory[1:] - 1.0) < 0.5), (paths, std, theory)
+    # SPPM is consistent: its error against the light-traced reference falls with the
+    # passes and ends above the reference's own noise (which would hide the rest).
+    sppm = read_rows(tmp_path / "photon_mapping_sppm.csv")
+    error = np.array([float(r["rmse_less_reference_noise"]) for r in sppm])
+    assert error[-1] < 0.5 * error[0] and error[-1] > 0.0, error
+    assert result["rate"] < -0.2, result["rate"]
+    images = {r["image"]: r for r in read_rows(tmp_path / "photon_mapping_images.csv")}
+    assert float(images["light-traced reference"]["rmse"]) < float(images["SPPM"]["rmse"])
