@@ -4,12 +4,8 @@ The public API, re-exported explicitly. Modules by layer:
 
 - leaves: `rng` (the one key design), `warp` (warps and pdfs), `frame`, `bsdf`;
 - tools: `mc` (estimators and their error), `stats` (chi-square and mean tests);
-<<<<<<< HEAD
 - scene queries: `geometry` (BVH, photon kd-tree), `scene`, `emitters`, `camera`, `scenes`;
-=======
-- scene queries: `geometry` (BVH), `scene`, `emitters`, `camera`, `scenes`; `io` (scene
-  files: meshes, Mitsuba 3 XML);
->>>>>>> real-scenes
+  `io` (scene files: meshes, Mitsuba 3 XML);
 - estimators: `integrators`, and `render` to average them into images; `image` output;
 - fitting: `inverse` (losses, optimistix fits of materials to images and to BRDF data).
 """
