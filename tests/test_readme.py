@@ -8,7 +8,8 @@
   attribute by attribute from the `mcrender` package, and its keyword arguments are
   accepted by the signature.
 
-About 20 s on 2 cores, almost all of it two jit compiles (a render and a gradient).
+About 80 s on 2 cores, almost all of it jit compiles: a render and a gradient (~40 s), and
+the photon-mapping example's photon tracing and camera pass (~40 s).
 """
 
 import ast
