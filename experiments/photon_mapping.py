@@ -337,7 +337,8 @@ def plot(tradeoff, images, sppm_rows, rate, mask, path) -> None:
         rows = [r for r in tradeoff if r["paths"] == n_paths]
         k = [r["k"] for r in rows]
         (line,) = ax.loglog(k, [r["relative_rmse"] for r in rows], "o-", label=f"N = {n_paths:,}")
-        ax.loglog(k, [r["relative_bias_rms"] for r in rows], "--", color=line.get_color())
+        bias = [r["relative_bias_rms"] or np.nan for r in rows]  # 0: below the noise
+        ax.loglog(k, bias, "--", color=line.get_color())
         ax.loglog(k, [r["relative_std"] for r in rows], ":", color=line.get_color())
     ax.set_xlabel("k (neighbours)")
     ax.set_ylabel("relative error")
