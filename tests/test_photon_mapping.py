@@ -161,6 +161,8 @@ def test_photon_mapper_image_is_bitwise_independent_of_the_chunking(furnace, map
 
 def test_sppm_image_is_a_function_of_the_key(furnace, sppm_runs):
     sppm = StochasticPPM(photons_per_pass=PHOTONS, max_depth=DEPTH, initial_radius=0.4)
+    # Neither 3 nor 32 passes is a square, so both runs' camera samples are unstratified
+    # (`Strata.for_spp`) and pass 3 of the long run is the short run.
     again = render_progressive_photons(furnace, sppm, passes=3, key=_key(300))
     np.testing.assert_array_equal(again.image[..., 0], sppm_runs[0, 2].astype(np.float32))
 
