@@ -318,8 +318,10 @@ class PhotonMapper(AbstractIntegrator):
     - `rr`, `rr_depth`, `depth_bound`: Russian roulette of the photon paths, as
       `LightTracer`'s (`rr="albedo"` is Jensen's roulette by reflectance).
     - `capacity`: rows of each photon map's arrays (default: the next power of two above
-      the stored count); a fixed value keeps the compiled camera pass across photon
-      counts.
+      the stored count); a fixed value gives every map the same shapes, so maps from
+      other keys reuse the compiled camera pass. (The settings are static fields: a
+      mapper with another `photons` compiles its own, unless its maps are placed in
+      this one with `dataclasses.replace(mapper, global_map=...)`.)
     - `global_map`, `caustic_map`: the `PhotonMap`s (`None` until `prepare`).
 
     The aux dict holds `depth` (the camera path's segments to the visible point `c`),
