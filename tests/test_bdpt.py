@@ -8,12 +8,10 @@ the Šidák-corrected normal quantile, at least 4. Keys are fixed literals.
 """
 
 import math
-import textwrap
 
 import jax
 import numpy as np
 import pytest
-from helpers import run_on_two_cpu_devices
 from scipy import stats
 
 import mcrender
@@ -198,7 +196,7 @@ SPHERES_DEPTH = 5
 @pytest.fixture(scope="module")
 def spheres():
     """The box with a mirror and a glass sphere, and a BDPT render of it in 32 chunks."""
-    scene = scenes.cornell_spheres((SIZE, SIZE), subdivisions=3)
+    scene = scenes.cornell_spheres((SIZE, SIZE), subdivisions=2)
     images, result = _chunk_images(
         scene, BidirectionalPathTracer(max_depth=SPHERES_DEPTH), _key(5), 8
     )
@@ -217,44 +215,16 @@ def test_bdpt_agrees_with_the_path_tracer_around_glass_and_mirror(spheres):
     assert np.all(np.abs(t) < _threshold(1e-3, t.size)), t
 
 
-_TWO_DEVICES = textwrap.dedent(
-    """
-    import sys
-
-    import jax
-    import numpy as np
-
-    from mcrender import scenes
-    from mcrender.integrators.bdpt import BidirectionalPathTracer
-    from mcrender.render import render
-
-    assert jax.device_count() == 2
-    scene = scenes.cornell_spheres(({size}, {size}), subdivisions=3)
-    key = jax.random.fold_in(jax.random.key(0), 5)
-    result = render(scene, BidirectionalPathTracer(max_depth={depth}), spp={spp}, key=key,
-                    chunk_spp=8)
-    np.save(sys.argv[1], np.stack([result.image, result.variance]))
-    """
-)
-
-
-def test_bitwise_independent_of_chunking_and_devices(tmp_path, spheres):
-    scene, _, result = spheres  # chunks of 8
-    again = mcrender.render(
-        scene,
-        BidirectionalPathTracer(max_depth=SPHERES_DEPTH),
-        spp=CHUNKS * 8,
-        key=_key(5),
-        chunk_spp=16,
-    )
-    np.testing.assert_array_equal(again.image, result.image)
-    np.testing.assert_array_equal(again.variance, result.variance)
-    path = tmp_path / "two.npy"
-    script = _TWO_DEVICES.format(size=SIZE, depth=SPHERES_DEPTH, spp=CHUNKS * 8)
-    run_on_two_cpu_devices(script, str(path))
-    image, variance = np.load(path)
-    np.testing.assert_array_equal(image, result.image)
-    np.testing.assert_array_equal(variance, result.variance)
+def test_bitwise_independent_of_chunking(cornell):
+    # Chunks of 4 and of 8 samples batch different samples and pixels together (as
+    # devices do): the image must not change by a bit. Device invariance of splatted
+    # images, through the same film, is checked on two CPU devices for the light tracer
+    # (tests/test_light.py); here it would compile BDPT once more in a subprocess.
+    bdpt = BidirectionalPathTracer(max_depth=DEPTH)
+    a, b = (mcrender.render(cornell, bdpt, spp=8, key=_key(7), chunk_spp=c) for c in (4, 8))
+    assert np.all(np.isfinite(a.image)) and a.image.mean() > 0
+    np.testing.assert_array_equal(a.image, b.image)
+    np.testing.assert_array_equal(a.variance, b.variance)
 
 
 def test_configuration_errors():

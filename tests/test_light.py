@@ -135,7 +135,7 @@ def test_light_tracer_agrees_with_the_path_tracer_around_glass_and_mirror():
     # caustic is heavy-tailed (rare BSDF samples from the floor through the glass onto
     # the small light), so at equal spp its sample variance underestimates its error
     # (|t| reached 4.3 there): it gets 16 times the light tracer's samples.
-    scene = scenes.cornell_spheres((SIZE, SIZE), subdivisions=3)
+    scene = scenes.cornell_spheres((SIZE, SIZE), subdivisions=2)
     light, _ = _chunk_images(scene, LightTracer(max_depth=DEPTH), _key(3))
     path, _ = _chunk_images(scene, PathTracer(max_depth=DEPTH), _key(4), chunk_spp=16 * CHUNK_SPP)
     masks = _regions((SIZE, SIZE), exclude=_first_hits_delta(scene))

@@ -31,6 +31,7 @@ _NAMESPACES = (
     "mcrender.scene",
     "mcrender.integrators",
     "mcrender.geometry",
+    "mcrender.inverse",
     "mcrender.bsdf",
     "mcrender.stats",
     "mcrender.io",
