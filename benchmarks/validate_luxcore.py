@@ -71,12 +71,13 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 import _luxcore  # noqa: E402
 from validate_mitsuba import (  # noqa: E402
-    GRID,
     Z_THRESHOLD,
     compare_renders,
     material_masks,
     pixel_z,
+    print_table,
     region_masks,
+    z_map,
 )
 
 from mcrender import scenes  # noqa: E402
@@ -157,37 +158,6 @@ def summary(rows, label: str) -> dict:
         rms_z=float(np.sqrt(np.mean(zs**2))),
         passed=all(r["passed"] for r in mine),
     )
-
-
-def print_table(rows, label: str) -> None:
-    """The named regions of one comparison, and a summary of its grid."""
-    print(f"\n== {label} ==")
-    print(
-        f"{'region':14s} {'px':>5s} {'ch':2s} {'mcrender':>10s} {'±se':>8s} "
-        f"{'luxcore':>10s} {'±se':>8s} {'z':>7s}"
-    )
-    for r in rows:
-        if r["comparison"] == label and not r["region"].startswith("grid_"):
-            print(
-                f"{r['region']:14s} {r['pixels']:5d} {r['channel']:2s} {r['mcrender']:10.5f} "
-                f"{r['mcrender_se']:8.5f} {r['luxcore']:10.5f} {r['luxcore_se']:8.5f} "
-                f"{r['z']:7.2f}"
-            )
-    s = summary(rows, label)
-    print(
-        f"{label}: {s['count']} z-scores, max |z| {s['max_abs_z']:.2f} ({s['worst']}), "
-        f"rms z {s['rms_z']:.2f}: {'PASS' if s['passed'] else 'FAIL'} (|z| < {Z_THRESHOLD})"
-    )
-
-
-def z_map(rows, label, shape) -> np.ndarray:
-    """The GRID x GRID map of max |z| over channels of one comparison, at image size."""
-    out = np.zeros((GRID, GRID))
-    for r in rows:
-        if r["comparison"] == label and r["region"].startswith("grid_"):
-            _, gy, gx = r["region"].split("_")
-            out[int(gy), int(gx)] = max(out[int(gy), int(gx)], abs(r["z"]))
-    return np.kron(out, np.ones((shape[0] // GRID, shape[1] // GRID)))
 
 
 def write_figure(path, panels, rows) -> None:
@@ -302,7 +272,7 @@ def main(argv=None) -> bool:
             panels.append((label, m1, m2, pixel_z(m1, v1, m2, v2)))
             labels.append(label)
     for label in labels:
-        print_table(rows, label)
+        print_table(rows, label, peer="luxcore")
     with open(args.out / "validate_luxcore.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()

@@ -352,18 +352,21 @@ def z_map(rows, label, shape) -> np.ndarray:
     return np.kron(out, np.ones((shape[0] // GRID, shape[1] // GRID)))
 
 
-def print_table(rows, label) -> None:
-    """The named regions of one comparison, and a summary of its grid."""
+def print_table(rows, label, peer: str = "mitsuba") -> None:
+    """The named regions of one comparison, and a summary of its grid.
+
+    `peer`: the other renderer's column in `rows` (`validate_luxcore` names it "luxcore").
+    """
     print(f"\n== {label} ==")
     print(
-        f"{'region':12s} {'px':>4s} {'ch':2s} {'mcrender':>10s} {'±se':>8s} "
-        f"{'mitsuba':>10s} {'±se':>8s} {'z':>7s}"
+        f"{'region':14s} {'px':>5s} {'ch':2s} {'mcrender':>10s} {'±se':>8s} "
+        f"{peer:>10s} {'±se':>8s} {'z':>7s}"
     )
     for r in rows:
         if r["comparison"] == label and not r["region"].startswith("grid_"):
             print(
-                f"{r['region']:12s} {r['pixels']:4d} {r['channel']:2s} {r['mcrender']:10.5f} "
-                f"{r['mcrender_se']:8.5f} {r['mitsuba']:10.5f} {r['mitsuba_se']:8.5f} "
+                f"{r['region']:14s} {r['pixels']:5d} {r['channel']:2s} {r['mcrender']:10.5f} "
+                f"{r['mcrender_se']:8.5f} {r[peer]:10.5f} {r[peer + '_se']:8.5f} "
                 f"{r['z']:7.2f}"
             )
     grid = [r for r in rows if r["comparison"] == label and r["region"].startswith("grid_")]
