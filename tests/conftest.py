@@ -8,10 +8,23 @@
   user runs, and hide float32 precision bugs such as self-intersection.)
 - Every statistical test takes its seed from the `key` fixture or a fixed
   literal, so CI is deterministic; the seed is printed on failure.
+- The test processes (both pytest-xdist workers, the notebooks' kernels, the
+  subprocess tests) share one persistent compilation cache for the run
+  (`mcrender.cache`), so a program that two of them build compiles once.
 """
 
-import jax
-import pytest
+import os
+import pathlib
+import tempfile
+
+_RUN = os.environ.get("PYTEST_XDIST_TESTRUNUID") or f"pid{os.getpid()}"
+os.environ.setdefault(
+    "MCRENDER_COMPILATION_CACHE",
+    str(pathlib.Path(tempfile.gettempdir()) / f"mcrender-tests-{_RUN}" / "jax"),
+)
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
 
 jax.config.update("jax_numpy_rank_promotion", "raise")
 
@@ -23,3 +36,4 @@ def key():
     """A fixed `jax.random` key; its seed is printed so a failure reproduces."""
     print(f"jax.random.key({SEED})")
     return jax.random.key(SEED)
+
