@@ -393,18 +393,19 @@ class BidirectionalPathTracer(AbstractIntegrator):
         `strategies()` (in that order). The raster position is where strategy `(s, 1)`
         splats. Veach's pyramid and the per-strategy tests are made of these. The
         strategies run as four loops, one per kind of connection (`_CASES`): each loop's
-        body computes its own kind only, and no loop is unrolled.
+        body computes its own kind only, and no loop is unrolled. The loops only make the
+        shadow rays; one batched `scene.occluded` call then tests all of them, so the
+        program holds one traversal instead of one per kind (a smaller, faster compile).
         """
         self._check_scene(scene)
         cam = self._camera_subpath(scene, sample)
         lit, origin = self._light_subpath(scene, sample)
         table = self.strategies()
         n = table.shape[0]
-        out = (
-            jnp.zeros((n, 3), jnp.float32),
-            jnp.zeros(n, jnp.float32),
-            jnp.zeros((n, 2), jnp.float32),
-        )
+        zeros = lambda *shape: jnp.zeros((n, *shape), jnp.float32)  # noqa: E731
+        # Per strategy: value, MIS weight, raster position, shadow ray (origin, direction,
+        # t_max; a ray that cannot hit where there is nothing to test).
+        out = (zeros(3), zeros(), zeros(2), zeros(3), zeros(3), zeros())
         for case in _CASES:
             rows = np.flatnonzero([_case_of(int(s), int(t)) is case for s, t in table])
             if rows.size == 0:
@@ -413,20 +414,25 @@ class BidirectionalPathTracer(AbstractIntegrator):
             def body(j, out, case=case, rows=jnp.asarray(rows, jnp.int32)):
                 k = rows[j]
                 s, t = jnp.asarray(table)[k, 0], jnp.asarray(table)[k, 1]
-                conn = self._strategy(case, scene, sample, cam, lit, origin, s, t)
-                weight = self._mis_weight(cam, lit, origin, s, t, conn)
-                values, weights, rasters = out
-                return (
-                    values.at[k].set(conn.value),
-                    weights.at[k].set(weight),
-                    rasters.at[k].set(conn.raster),
+                conn, (ray_o, ray_d, t_max) = self._strategy(
+                    case, scene, sample, cam, lit, origin, s, t
                 )
+                weight = self._mis_weight(cam, lit, origin, s, t, conn)
+                new = (conn.value, weight, conn.raster, ray_o, ray_d, t_max)
+                return tuple(a.at[k].set(b) for a, b in zip(out, new, strict=True))
 
             out = jax.lax.fori_loop(0, rows.size, body, out)
-        return out
+        values, weights, rasters, ray_o, ray_d, t_max = out
+        times = jnp.broadcast_to(jnp.asarray(sample.time, jnp.float32), (n,))
+        visible = ~scene.occluded(ray_o, ray_d, t_max, times)
+        return jnp.where(visible[:, None], values, 0.0), weights, rasters
 
     def _strategy(self, case, scene, sample, cam: _Subpath, lit: _Subpath, origin, s, t):
-        """Strategy `(s, t)`'s `_Connection` (of kind `case`), its shadow ray traced."""
+        """Strategy `(s, t)`'s `_Connection` (of kind `case`) and its shadow ray.
+
+        The value is zero where the strategy does not exist or contributes nothing, and
+        the shadow ray then cannot hit (`Scene.masked_ray`); the caller traces it.
+        """
         z, z_prev = _vertex(cam, t - 1), _vertex(cam, t - 2)
         y, y_prev = _vertex(lit, s - 1), _vertex(lit, s - 2)
         if case is _hit_emitter:
@@ -441,11 +447,11 @@ class BidirectionalPathTracer(AbstractIntegrator):
             lit.valid[jnp.maximum(s - 1, 0)] | (s == 0)
         )
         useful = exists & (max_component(conn.value) > 0)
+        conn = conn._replace(value=jnp.where(useful, conn.value, 0.0))
         if case is _hit_emitter:  # nothing to test: the camera subpath found the emitter
-            return conn._replace(value=jnp.where(useful, conn.value, 0.0))
-        origin_, direction = scene.masked_ray(useful, *conn.segment[:2])
-        visible = ~scene.occluded(origin_, direction, conn.segment[2], sample.time)
-        return conn._replace(value=jnp.where(useful & visible, conn.value, 0.0))
+            useful = jnp.array(False)
+        ray_o, ray_d = scene.masked_ray(useful, *conn.segment[:2])
+        return conn, (ray_o, ray_d, jnp.asarray(conn.segment[2], jnp.float32))
 
     def _mis_weight(self, cam: _Subpath, lit: _Subpath, origin, s, t, conn) -> Scalar:
         r"""`w_{s,t} = 1 / (1 + Σ_{i ≠ s} (p_i / p_s)^β)` by the ratio recursion."""
