@@ -215,16 +215,18 @@ def test_bdpt_agrees_with_the_path_tracer_around_glass_and_mirror(spheres):
     assert np.all(np.abs(t) < _threshold(1e-3, t.size)), t
 
 
-def test_bitwise_independent_of_chunking(cornell):
-    # Chunks of 4 and of 8 samples batch different samples and pixels together (as
-    # devices do): the image must not change by a bit. Device invariance of splatted
-    # images, through the same film, is checked on two CPU devices for the light tracer
-    # (tests/test_light.py); here it would compile BDPT once more in a subprocess.
-    bdpt = BidirectionalPathTracer(max_depth=DEPTH)
-    a, b = (mcrender.render(cornell, bdpt, spp=8, key=_key(7), chunk_spp=c) for c in (4, 8))
-    assert np.all(np.isfinite(a.image)) and a.image.mean() > 0
-    np.testing.assert_array_equal(a.image, b.image)
-    np.testing.assert_array_equal(a.variance, b.variance)
+def test_bitwise_independent_of_chunking(spheres):
+    # Chunks of 8 (the fixture's render, progressively) and of 32 samples batch different
+    # samples and pixels together (as devices do): the image must not change by a bit,
+    # around glass and mirror too. Device invariance of splatted images, through the same
+    # film, is checked on two CPU devices for the light tracer (tests/test_light.py); here
+    # it would compile BDPT once more in a subprocess.
+    scene, _, eight = spheres
+    bdpt = BidirectionalPathTracer(max_depth=SPHERES_DEPTH)
+    whole = mcrender.render(scene, bdpt, spp=eight.spp, key=_key(5), chunk_spp=32)
+    assert np.all(np.isfinite(whole.image)) and whole.image.mean() > 0
+    np.testing.assert_array_equal(whole.image, eight.image)
+    np.testing.assert_array_equal(whole.variance, eight.variance)
 
 
 def test_configuration_errors():
