@@ -481,18 +481,30 @@ class Scene(eqx.Module):
         directions: Float[Array, "*batch 3"],
         t_max: Float[Array, "*batch"],
         times: Float[Array, "*batch"] | None = None,
+        *,
+        query: str = "any",
     ) -> Bool[Array, "*batch"]:
-        """Whether anything lies on `o + t d` for `0 < t < t_max` (any hit; jittable).
+        """Whether anything lies on `o + t d` for `0 < t < t_max` (jittable).
 
         **Arguments:**
 
         - `origins`, `directions`: `(..., 3)`; `t_max`: `(...)` (may be `inf`).
         - `times`: `(...)` ray times, or `None`.
+        - `query`: `"any"` (an any-hit traversal, which stops at the first hit found) or
+          `"closest"` (the closest hit, blocked iff `t < t_max`): the same answer, since
+          both use the same watertight test. The estimators' shadow rays take
+          `"closest"`: XLA compiles a closest-hit traversal faster than an any-hit one
+          (the path tracer on a 5k-triangle box of spheres: about 3 s less), at about the
+          same run time for these short segments.
 
         **Returns:**
 
         A boolean array of the leading shape.
         """
+        if query == "closest":
+            return self.intersect(origins, directions, times).t < t_max
+        if query != "any":
+            raise ValueError(f"`query` must be 'any' or 'closest', got {query!r}.")
         batch, o, d, tau = self._ray_batch(origins, directions, times)
         t_max = jnp.broadcast_to(jnp.asarray(t_max, jnp.float32), batch).reshape(-1)
         blocked = jnp.zeros(o.shape[0], bool)

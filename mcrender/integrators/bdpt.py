@@ -424,7 +424,7 @@ class BidirectionalPathTracer(AbstractIntegrator):
             out = jax.lax.fori_loop(0, rows.size, body, out)
         values, weights, rasters, ray_o, ray_d, t_max = out
         times = jnp.broadcast_to(jnp.asarray(sample.time, jnp.float32), (n,))
-        visible = ~scene.occluded(ray_o, ray_d, t_max, times)
+        visible = ~scene.occluded(ray_o, ray_d, t_max, times, query="closest")
         return jnp.where(visible[:, None], values, 0.0), weights, rasters
 
     def _strategy(self, case, scene, sample, cam: _Subpath, lit: _Subpath, origin, s, t):

@@ -397,7 +397,7 @@ class PathTracer(AbstractIntegrator):
         origin, direction, t_max = scene.shadow_ray(si, light)
         # Unused shadow rays (terminated paths, delta vertices, failed light samples).
         origin, direction = scene.masked_ray(useful, origin, direction)
-        visible = ~scene.occluded(origin, direction, jnp.where(useful, t_max, 1.0), si.time)
+        visible = ~scene.occluded(origin, direction, t_max, si.time, query="closest")
         return jnp.where(useful & visible, contribution, 0.0)
 
     def _survival(self, scene, si, rr_beta: RGB) -> Scalar:

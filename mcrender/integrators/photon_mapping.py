@@ -242,7 +242,7 @@ def direct_lighting(scene, sampler: Sampler, si: SurfaceInteraction, bounce, ena
     useful = enabled & (light.pdf > 0) & (max_component(contribution) > 0)
     origin, direction, t_max = scene.shadow_ray(si, light)
     origin, direction = scene.masked_ray(useful, origin, direction)
-    visible = ~scene.occluded(origin, direction, jnp.where(useful, t_max, 1.0), si.time)
+    visible = ~scene.occluded(origin, direction, t_max, si.time, query="closest")
     return jnp.where(useful & visible, contribution, 0.0)
 
 
