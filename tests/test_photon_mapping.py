@@ -15,12 +15,20 @@ camera samples is not the error: the photon-mapper test repeats the whole estima
 (maps and camera samples) with `R` independent keys and tests the mean of the `R`
 region means with their own spread (Student's `t` with `R - 1` degrees of freedom).
 SPPM's passes are not independent either (the radius of a pass depends on the earlier
-ones): it is repeated the same way. Each test states its false-alarm rate. Keys are
-fixed literals, so a run is deterministic.
+ones): it is repeated the same way, and a statistic of the whole curve (the log-log
+slope of its error) gets the leave-one-out jackknife's standard error over the runs.
+Each test states its false-alarm rate. Keys are fixed literals, so a run is
+deterministic.
 
-**Compile time.** Every test shares one scene shape, one photon budget (so one compiled
-photon-tracing batch) and, where it can, one compiled camera pass (module fixtures); the
-whole file runs in about a minute on two cores.
+**Against the path tracer.** On `scenes.cornell_box` there is no closed form: SPPM's
+error per region is measured against `PathTracer` at the same depth, its rate against
+SPPM's theory and its final difference against SPPM's edge bias.
+
+**Compile time.** The furnace tests share one scene shape, one photon budget (so one
+compiled photon-tracing batch) and, where they can, one compiled camera pass (module
+fixtures); the Cornell box adds one set of SPPM programs and a path tracer that
+`tests/test_bdpt.py` compiles too (its test: 23 s alone, about 7 s less after
+`test_bdpt.py`). The file runs in about a minute on two cores.
 """
 
 import dataclasses
@@ -36,6 +44,7 @@ from mcrender.bsdf import Mirror
 from mcrender.camera import Camera
 from mcrender.emitters import PointLights
 from mcrender.integrators import (
+    PathTracer,
     PhotonMapper,
     StochasticPPM,
     render_progressive_photons,
@@ -144,6 +153,130 @@ def test_sppm_is_consistent(sppm_runs):
     slope = np.polyfit(np.log(n[3:]), np.log(rmse[3:]), 1)[0]
     assert slope < -0.2, (slope, rmse)
     assert rmse[-1] < 0.6 * rmse[3], rmse
+
+
+# ----------------------------------------------------------------------------------
+# Against the path tracer on the Cornell box
+# ----------------------------------------------------------------------------------
+
+CORNELL_RUNS = 12
+CORNELL_PASSES = 32  # not a square: unstratified camera samples, i.i.d. across passes
+# Below the smallest pixel footprint (0.071 m: the box's front edges, 0.8 m from the
+# camera, at 8x8), so a disc running off a face near an edge biases a pixel by O(R).
+CORNELL_RADIUS = 0.05
+REFERENCE_SPP = 2048
+
+
+@pytest.fixture(scope="module")
+def cornell():
+    return scenes.cornell_box((SIZE, SIZE))
+
+
+@pytest.fixture(scope="module")
+def cornell_reference(cornell):
+    """`PathTracer(max_depth=DEPTH)`: the image and each pixel's variance of one sample.
+
+    Both estimate the same truncated series: SPPM's emission (`c = 1` segment), NEE
+    (`c + 1 = 2`) and photons of depth `k = 2` (`c + k = 3`) are the path tracer's paths
+    of 1, 2 and 3 segments (`sppm`'s depth test `c + k <= max_depth`). The settings and
+    chunk are `tests/test_bdpt.py`'s, one compiled program for both.
+    """
+    result = mcrender.render(
+        cornell, PathTracer(max_depth=DEPTH), spp=REFERENCE_SPP, key=_key(400), chunk_spp=16
+    )
+    return result.image.astype(np.float64), result.variance.astype(np.float64)
+
+
+@pytest.fixture(scope="module")
+def cornell_sppm(cornell):
+    """SPPM on the Cornell box from `R` keys: the image after every pass, `(R, passes, H, W, 3)`."""
+    sppm = StochasticPPM(photons_per_pass=PHOTONS, max_depth=DEPTH, initial_radius=CORNELL_RADIUS)
+    runs = []
+    for r in range(CORNELL_RUNS):
+        images = []
+
+        def record(result, images=images):
+            images.append(result.image.astype(np.float64))
+
+        render_progressive_photons(
+            cornell, sppm, passes=CORNELL_PASSES, key=_key(500 + r), callback=record
+        )
+        runs.append(np.stack(images))
+    return np.stack(runs)
+
+
+def _regions(keep):
+    """The pixels of `keep`, and those of each quadrant of the image."""
+    h, w = keep.shape
+    masks = [keep]
+    for i in range(2):
+        for j in range(2):
+            m = np.zeros_like(keep)
+            m[i * h // 2 : (i + 1) * h // 2, j * w // 2 : (j + 1) * w // 2] = True
+            masks.append(m & keep)
+    return masks
+
+
+def _squared_errors(runs, reference, reference_noise2, mask):
+    """`(R, passes)`: each run's mean squared error over `mask` against the reference,
+    less the reference's own noise (`E[(I - ref)²] = MSE(I) + Var(ref)`, independent)."""
+    return ((runs[:, :, mask] - reference[mask]) ** 2).mean(axis=(2, 3)) - reference_noise2
+
+
+def _rmse_slope(squared_errors):
+    """The least-squares slope of `log RMSE(n)` on `log n`, `RMSE² = mean over runs`."""
+    n = np.arange(1, squared_errors.shape[1] + 1)
+    return np.polyfit(np.log(n), 0.5 * np.log(squared_errors.mean(axis=0)), 1)[0]
+
+
+def _jackknife(statistic, samples):
+    """`statistic(samples)` and its leave-one-out jackknife standard error (axis 0)."""
+    r = len(samples)
+    left_out = np.array([statistic(np.delete(samples, i, axis=0)) for i in range(r)])
+    se = np.sqrt((r - 1) / r * np.sum((left_out - left_out.mean()) ** 2))
+    return statistic(samples), se
+
+
+def test_sppm_converges_to_the_path_tracer_on_the_cornell_box(
+    cornell, cornell_sppm, cornell_reference
+):
+    # The rate. After n passes (n x 4,000 photon paths) SPPM's squared error per pixel is
+    # a sum of terms, each ∝ n^(-e): the direct part's noise (NEE at the visible point:
+    # i.i.d. passes, e = 1), the photons' noise (e = α = 2/3), their bias in a face's
+    # interior (∝ R_n² ∝ n^(α-1), squared: e = 2/3) and near its edges (∝ R_n while R_n
+    # is below the pixel footprint, squared: e = 1/3). The log-log slope of such a sum is
+    # a positive average of the -e/2, and so is a least-squares fit of it: the fitted
+    # RMSE slope lies in [-1/2, -1/6], -1/2 while the noise dominates, -1/6 once the edge
+    # bias does (-1/3 on interiors alone). The radius follows n^(α-1) from the first pass
+    # on (its recursion for a uniform photon density fits -0.32 over passes 1 ... 32).
+    # The reference's noise (1-3 % of the last pass's squared error) is subtracted; the
+    # error of that estimate is a constant well below 1 % of it.
+    #
+    # The final error. After 32 passes R ≈ 0.48 R_0 = 0.024 m, and the bias is the
+    # edges': within R of an edge a disc runs off its face, low by the fraction off it,
+    # which averages 2/(3π) over the band, so a region is low by about
+    # 0.21 R (edge length / area) ≈ 3 % for the box's ≈ 5 m of edges per m² of surface.
+    # Each region's mean is allowed 5 % beyond its noise: a depth convention off by one
+    # segment moves it by 11 ... 14 % (seen with SPPM at max_depth = 4).
+    reference, variance = cornell_reference
+    masks = _regions(scenes.cornell_light_free_pixels(cornell.camera))
+    # 5 regions x 3 one-sided tests at a family-wise false-alarm rate of 1e-3, Student's
+    # t with R - 1 degrees of freedom (|t| < 5.7).
+    tests = 3 * len(masks)
+    q = float(stats.t.isf(1.0 - (1.0 - 1e-3) ** (1.0 / tests), CORNELL_RUNS - 1))
+    for region, mask in enumerate(masks):
+        reference_noise2 = variance[mask].mean() / REFERENCE_SPP
+        errors = _squared_errors(cornell_sppm, reference, reference_noise2, mask)
+        slope, se = _jackknife(_rmse_slope, errors)
+        # Seen: -0.42 ... -0.52 (± 0.02 ... 0.05): at 32 passes the noise dominates.
+        assert -0.5 - q * se < slope < -1.0 / 6.0 + q * se, (region, slope, se)
+        assert se < 0.1, (region, se)  # power: the slope is known to ± 0.1
+        # Seen: -2.1 % ± 0.6 % over the image, -0.1 ... -3.8 % per quadrant.
+        mean = reference[mask].mean()
+        difference = cornell_sppm[:, -1][:, mask].mean(axis=(1, 2)) - mean  # (R,)
+        se = difference.std(ddof=1) / np.sqrt(len(difference))
+        assert abs(difference.mean()) < 0.05 * mean + q * se, (region, difference.mean() / mean)
+        assert se < 0.02 * mean, (region, se / mean)  # power: the mean is known to 2 %
 
 
 # ----------------------------------------------------------------------------------
