@@ -1,6 +1,6 @@
 r"""Photon mapping: noise against blur, final gather against the map seen directly, SPPM's rate.
 
-Three studies of the biased, consistent estimators of `mcrender.integrators.photon_mapping`
+Four studies of the biased, consistent estimators of `mcrender.integrators.photon_mapping`
 and `mcrender.integrators.sppm`:
 
 1. **Noise against blur** (the lecture's trade-off). A diffuse plane (albedo `ρ`) under a
@@ -27,13 +27,28 @@ and `mcrender.integrators.sppm`:
    radius bias dominates (`R_n² ∝ n^{-1/3}`); faster while the noise of the first passes
    dominates, as in short runs. The reference's own noise is reported and subtracted in
    quadrature.
+4. **Error against time** on the same scene, pixels and reference: SPPM after every pass
+   beside `PathTracer` and `BidirectionalPathTracer` after every chunk of a progressive
+   render (`mcrender.render_progressive`), all three at `max_depth = DEPTH` (the path
+   tracer's convention: the same truncated image), each point at the render's seconds
+   without compilation. Path tracing finds the caustic only when a BSDF sample from the
+   floor passes through the glass onto the small light; BDPT's light subpaths find it,
+   and so do SPPM's photons, at a bias. (`--quick` leaves BDPT out: its compile would
+   add 18 s to the test's 38 s; the path tracer adds 7 s.)
 
 Every count is fixed (no wall-clock budgets), so a run is a deterministic function of
-`--seed`. A medium run (32x24, 4,096 light-traced spp, 128 SPPM passes of 20,000 paths,
-16 plane maps up to 32,768 paths) measured here: SPPM's RMSE 0.22 after one pass, 0.020
-after 17 and 0.012 after 128, fitted slope -0.29 (theory -1/3); the plane's standard
-deviations within 20 % of `1/√(k-2)` for `k ≥ 8`, and at 2,048 paths the RMSE smallest
-near `k = 64` (bias at the peak -11 %, growing to -35 % at `k = 256`).
+`--seed`; the seconds are the machine's. A medium run (32x24, a 720-triangle sphere,
+4,096 light-traced spp, 128 SPPM passes of 20,000 paths, path tracing to 2,048 spp in
+chunks of 64, BDPT to 512 spp in chunks of 16, 16 plane maps up to 32,768 paths; 154 s
+on two shared CPU cores) measured here: SPPM's RMSE 0.23 after one pass, 0.014 after 17
+and 0.012 after 128, fitted slope -0.19 (theory -1/3; the curve is not monotone, it
+rises from 0.012 at pass 16 to 0.020 at pass 32 and falls back); at about 2 s SPPM
+0.012 (16 passes), path tracing 0.037 (1,024 spp) and BDPT about 0.009 (0.010 at 128
+spp, 1.5 s; 0.007 at 256 spp, 2.8 s); in 5.4 s BDPT reaches 0.0064 (0.0053 less the
+reference's noise, whose RMSE is 0.0036) where SPPM is at 0.017 (pass 51), and SPPM
+stays between 0.012 and 0.026 up to its last pass (12.5 s). The plane's standard
+deviations lie within 20 % of `1/√(k-2)` for `k ≥ 8`, and at 2,048 paths the RMSE is
+smallest near `k = 64` (bias at the peak -11 %, growing to -35 % at `k = 256`).
 
     python experiments/photon_mapping.py [--quick] [--out results]
 
@@ -41,7 +56,8 @@ writes `photon_mapping_tradeoff.csv` (per `N` and `k`: relative bias, standard d
 and its theory `1/√(k-2)`, RMSE, the bias at the peak, mean `r_k`),
 `photon_mapping_images.csv` (RMSE of each image against the reference),
 `photon_mapping_sppm.csv` (per pass: RMSE, noise-corrected RMSE, seconds, the fitted
-slope) and `photon_mapping.png`.
+slope), `photon_mapping_error_vs_time.csv` (per method and pass or chunk: spp (SPPM:
+passes), seconds, RMSE, RMSE less the reference's noise) and `photon_mapping.png`.
 """
 
 import dataclasses
@@ -64,7 +80,9 @@ from mcrender.emitters import PointLights  # noqa: E402
 from mcrender.geometry import knn  # noqa: E402
 from mcrender.image import tonemap  # noqa: E402
 from mcrender.integrators import (  # noqa: E402
+    BidirectionalPathTracer,
     LightTracer,
+    PathTracer,
     PhotonMapper,
     StochasticPPM,
     render_progressive_photons,
@@ -86,6 +104,10 @@ QUICK = dict(
     reference_spp=2048,
     passes=16,
     photons_per_pass=5_000,
+    path_spp=(64, 4),  # (spp, chunk_spp): a point after every chunk
+    # BDPT's compile would add 18 s to the test's 38 s (measured; path tracing adds 7 s):
+    # full runs only.
+    bdpt_spp=None,
 )
 FULL = dict(  # not timed here (the medium run in the docstring took 3 minutes)
     plane_paths=(2048, 8192, 32768, 131072),
@@ -101,6 +123,8 @@ FULL = dict(  # not timed here (the medium run in the docstring took 3 minutes)
     reference_spp=8192,
     passes=256,
     photons_per_pass=20_000,
+    path_spp=(4096, 64),
+    bdpt_spp=(1024, 16),
 )
 
 
@@ -198,6 +222,30 @@ def image_rmse(image, reference, mask) -> float:
     return float(np.sqrt(np.mean((image.astype(np.float64) - reference)[mask] ** 2)))
 
 
+def error_row(method: str, result, reference, reference_noise2: float, mask) -> dict:
+    """A render's error against the reference on `mask`: the RMSE, and the RMSE less the
+    reference's own noise in quadrature (`√max(MSE - mean Var[ref], 0)`), at its spp (SPPM:
+    passes) and seconds (without compilation)."""
+    mse = float(np.mean((result.image.astype(np.float64) - reference)[mask] ** 2))
+    return {
+        "method": method,
+        "spp": result.spp,
+        "seconds": round(result.seconds, 4),
+        "rmse": float(np.sqrt(mse)),
+        "rmse_less_reference_noise": float(np.sqrt(max(mse - reference_noise2, 0.0))),
+    }
+
+
+def error_vs_time(scene, integrator, method, spp, chunk_spp, key, reference, noise2, mask):
+    """`error_row` after every chunk of a progressive render (`render_progressive`)."""
+    return [
+        error_row(method, result, reference, noise2, mask)
+        for result in mcrender.render_progressive(
+            scene, integrator, spp=spp, key=key, chunk_spp=chunk_spp
+        )
+    ]
+
+
 GLASS_CENTER, GLASS_RADIUS = np.array([0.0, 0.25, 0.0]), 0.25  # scenes.caustic's sphere
 
 
@@ -266,19 +314,11 @@ def caustic_study(sizes, key):
                 }
             )
 
-    # 3. SPPM's error after every pass.
-    sppm_rows = []
+    # 3. SPPM's error after every pass, and 4. path tracing's and BDPT's after every chunk.
+    timed = []
 
     def record(result):
-        mse = float(np.mean((result.image.astype(np.float64) - ref)[mask] ** 2))
-        sppm_rows.append(
-            {
-                "pass": result.spp,
-                "rmse": float(np.sqrt(mse)),
-                "rmse_less_reference_noise": float(np.sqrt(max(mse - ref_noise2, 0.0))),
-                "seconds": round(result.seconds, 3),
-            }
-        )
+        timed.append(error_row("SPPM", result, ref, ref_noise2, mask))
 
     sppm = StochasticPPM(
         photons_per_pass=sizes["photons_per_pass"], max_lookup=1024, max_depth=DEPTH
@@ -286,6 +326,23 @@ def caustic_study(sizes, key):
     final = render_progressive_photons(
         scene, sppm, passes=sizes["passes"], key=jax.random.fold_in(key, 4), callback=record
     )
+    sppm_rows = [
+        {"pass": r["spp"], **{k: r[k] for k in ("rmse", "rmse_less_reference_noise", "seconds")}}
+        for r in timed
+    ]
+    for m, (method, integrator, counts) in enumerate(
+        (
+            ("path tracing", PathTracer(max_depth=DEPTH), sizes["path_spp"]),
+            ("BDPT", BidirectionalPathTracer(max_depth=DEPTH), sizes["bdpt_spp"]),
+        )
+    ):
+        if counts is None:
+            continue
+        spp, chunk = counts
+        timed += error_vs_time(
+            scene, integrator, method, spp, chunk, jax.random.fold_in(key, 5 + m), ref,
+            ref_noise2, mask,
+        )  # fmt: skip
     images["SPPM"] = final
     image_rows.append(
         {
@@ -295,7 +352,7 @@ def caustic_study(sizes, key):
             "seconds": round(final.seconds, 3),
         }
     )
-    return images, image_rows, sppm_rows, mask
+    return images, image_rows, sppm_rows, timed, mask
 
 
 def fitted_rate(sppm_rows) -> float:
@@ -314,28 +371,30 @@ def main(argv=None) -> dict:
     start = time.perf_counter()
     tradeoff = noise_against_blur(sizes, jax.random.fold_in(key, 0))
     plane_seconds = time.perf_counter() - start
-    images, image_rows, sppm_rows, mask = caustic_study(sizes, jax.random.fold_in(key, 1))
+    images, image_rows, sppm_rows, timed, mask = caustic_study(sizes, jax.random.fold_in(key, 1))
     rate = fitted_rate(sppm_rows)
     for row in sppm_rows:
         row["fitted_slope"] = round(rate, 4)
     write_csv(args.out / "photon_mapping_tradeoff.csv", tradeoff)
     write_csv(args.out / "photon_mapping_images.csv", image_rows)
     write_csv(args.out / "photon_mapping_sppm.csv", sppm_rows)
-    plot(tradeoff, images, sppm_rows, rate, mask, args.out / "photon_mapping.png")
+    write_csv(args.out / "photon_mapping_error_vs_time.csv", timed)
+    plot(tradeoff, images, sppm_rows, rate, timed, mask, args.out / "photon_mapping.png")
     seconds = time.perf_counter() - start
     return {
         "tradeoff": tradeoff,
         "images": image_rows,
         "sppm": sppm_rows,
+        "error_vs_time": timed,
         "rate": rate,
         "seconds": seconds,
         "plane_seconds": plane_seconds,
     }
 
 
-def plot(tradeoff, images, sppm_rows, rate, mask, path) -> None:
-    fig = plt.figure(figsize=(16, 8))
-    grid = fig.add_gridspec(2, 4)
+def plot(tradeoff, images, sppm_rows, rate, timed, mask, path) -> None:
+    fig = plt.figure(figsize=(20, 8))
+    grid = fig.add_gridspec(2, 5)
     ax = fig.add_subplot(grid[0, 0])
     for n_paths in sorted({r["paths"] for r in tradeoff}):
         rows = [r for r in tradeoff if r["paths"] == n_paths]
@@ -361,6 +420,18 @@ def plot(tradeoff, images, sppm_rows, rate, mask, path) -> None:
     ax.set_ylabel("RMSE vs light-traced reference")
     ax.set_title("SPPM on the caustic scene")
     ax.legend(fontsize=8)
+    ax = fig.add_subplot(grid[:, 1])
+    for method in dict.fromkeys(r["method"] for r in timed):
+        rows = [r for r in timed if r["method"] == method and r["seconds"] > 0]
+        (line,) = ax.loglog(
+            [r["seconds"] for r in rows], [r["rmse"] for r in rows], "o-", ms=3, label=method
+        )
+        less = [r["rmse_less_reference_noise"] or np.nan for r in rows]  # 0: below the noise
+        ax.loglog([r["seconds"] for r in rows], less, ":", color=line.get_color())
+    ax.set_xlabel("seconds (without compilation)")
+    ax.set_ylabel("RMSE vs light-traced reference")
+    ax.set_title("error vs time on the caustic scene\n(dotted: less the reference's noise)")
+    ax.legend(fontsize=8)
     ref = images["light-traced reference"].image
     panels = [(name, tonemap(r.image)) for name, r in images.items()]
     for name in ("final gather", "global map seen directly"):
@@ -369,7 +440,7 @@ def plot(tradeoff, images, sppm_rows, rate, mask, path) -> None:
             panels.append((f"|{name} - reference|", error))
     errors = [p for n, p in panels if p.ndim == 2]
     vmax = max([float(np.nanpercentile(p, 99)) for p in errors] + [1e-6])
-    places = [(0, 1), (0, 2), (0, 3), (1, 1), (1, 2), (1, 3)]
+    places = [(0, 2), (0, 3), (0, 4), (1, 2), (1, 3), (1, 4)]
     for (name, picture), (row, col) in zip(panels, places, strict=False):
         ax = fig.add_subplot(grid[row, col])
         if picture.ndim == 2:
@@ -381,7 +452,10 @@ def plot(tradeoff, images, sppm_rows, rate, mask, path) -> None:
         ax.set_title(name if spp is None else f"{name}, {spp} {unit}")
         ax.set_xticks([])
         ax.set_yticks([])
-    fig.suptitle("Photon mapping: noise vs blur, final gather vs direct lookup, SPPM's convergence")
+    fig.suptitle(
+        "Photon mapping: noise vs blur, SPPM's convergence and its error vs time beside path "
+        "tracing and BDPT, final gather vs direct lookup"
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -389,7 +463,7 @@ def plot(tradeoff, images, sppm_rows, rate, mask, path) -> None:
 
 if __name__ == "__main__":
     out = main()
-    for name in ("tradeoff", "images", "sppm"):
+    for name in ("tradeoff", "images", "sppm", "error_vs_time"):
         for row in out[name]:
             print(row)
     print(

@@ -119,3 +119,20 @@ def test_photon_mapping(tmp_path):
     assert result["rate"] < -0.2, result["rate"]
     images = {r["image"]: r for r in read_rows(tmp_path / "photon_mapping_images.csv")}
     assert float(images["light-traced reference"]["rmse"]) < float(images["SPPM"]["rmse"])
+    # Error against time: SPPM after every pass and path tracing after every chunk (BDPT:
+    # full runs only, its compile is 18 s), on the same pixels against the same reference.
+    # Each one's error falls from its first point to its last (seen: to 0.27 of it for
+    # SPPM, 0.52 for path tracing, whose caustic is heavy-tailed; noise alone would fall to
+    # 0.25 over 16x the samples). The seconds are the machine's: nothing is asserted on them.
+    timed = read_rows(tmp_path / "photon_mapping_error_vs_time.csv")
+    assert set(timed[0]) == {"method", "spp", "seconds", "rmse", "rmse_less_reference_noise"}
+    curves = {}
+    for r in timed:
+        curves.setdefault(r["method"], []).append(r)
+    assert set(curves) == {"SPPM", "path tracing"}
+    assert [int(r["spp"]) for r in curves["SPPM"]] == [int(r["pass"]) for r in sppm]
+    for method, rows in curves.items():
+        spp = [int(r["spp"]) for r in rows]
+        assert len(spp) >= 8 and spp == sorted(spp), (method, spp)
+        error = [float(r["rmse_less_reference_noise"]) for r in rows]
+        assert error[-1] < 0.75 * error[0], (method, error)
