@@ -27,7 +27,7 @@ SPPM's theory and its final difference against SPPM's edge bias.
 **Compile time.** The furnace tests share one scene shape, one photon budget (so one
 compiled photon-tracing batch) and, where they can, one compiled camera pass (module
 fixtures); the Cornell box adds one set of SPPM programs and a path tracer that
-`tests/test_bdpt.py` compiles too (its test: 23 s alone, about 7 s less after
+`tests/test_bdpt.py` compiles too (its test: 23-26 s alone, about 7 s less after
 `test_bdpt.py`). The file runs in about a minute on two cores.
 """
 
