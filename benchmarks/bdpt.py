@@ -29,6 +29,12 @@ round is mcrender's rate over the mean of its two flanking LuxCore rates, and th
 is the median over `--rounds`.
 
 Prints the table; writes `bdpt_luxcore.csv` (one row per depth and round) under `--out`.
+
+The issue's other measure, equal-time RMSE per region on the caustic scene (mcrender's
+path, light and bidirectional tracers, LuxCore `BIDIRCPU` and `PATHCPU`, against one
+converged reference, after an agreement check), is `benchmarks/bdpt_equal_time.py`:
+
+    python benchmarks/bdpt_equal_time.py --out results/      # about 9-10 minutes
 """
 
 import argparse
