@@ -1,5 +1,5 @@
 r"""Equal-time RMSE per region on the caustic scene: mcrender's path, light and bidirectional
-tracers vs LuxCoreRender's `BIDIRCPU` (and `PATHCPU`), against one converged reference.
+tracers and SPPM vs LuxCoreRender's `BIDIRCPU` (and `PATHCPU`), against one reference.
 
     python benchmarks/bdpt_equal_time.py [--quick] [--out results/] [--seed 0]
         [--width 64] [--height 48] [--subdivisions 8] [--depth 8] [--lux-depth 32]
@@ -27,8 +27,9 @@ in the reference), the diffuse rest (floor and wall), the glass sphere seen dire
 scene is grey (white surfaces, a white light, clear glass), so R, G and B agree.
 
 **Methods**, each on every core: mcrender `PathTracer`, `LightTracer` and
-`BidirectionalPathTracer` (power heuristic) at `max_depth = --depth`, one JAX CPU device
-per core (`use_cpu_cores`); LuxCore `BIDIRCPU` and `PATHCPU` with as many native threads
+`BidirectionalPathTracer` (power heuristic) at `max_depth = --depth`, and stochastic
+progressive photon mapping (`StochasticPPM`, 20,000 light paths a pass, `α = 2/3`, the
+same depth: biased and consistent), one JAX CPU device per core (`use_cpu_cores`); LuxCore `BIDIRCPU` and `PATHCPU` with as many native threads
 as mcrender has devices (2 here), no clamping, no denoiser, one-pixel box filter
 (`_luxcore`'s `NONE`), SOBOL sampler, adaptive sampling off.
 
@@ -106,7 +107,12 @@ from validate_luxcore import compare  # noqa: E402
 from validate_mitsuba import grid_masks, print_table  # noqa: E402
 
 from mcrender import scenes  # noqa: E402
-from mcrender.integrators import LightTracer, PathTracer  # noqa: E402
+from mcrender.integrators import (  # noqa: E402
+    LightTracer,
+    PathTracer,
+    StochasticPPM,
+    render_progressive_photons,
+)
 from mcrender.integrators.bdpt import BidirectionalPathTracer  # noqa: E402
 from mcrender.render import render, render_progressive, use_cpu_cores  # noqa: E402
 
@@ -117,6 +123,9 @@ CHUNK_SAMPLES = {"mcrender BDPT": 1 << 14, "mcrender path": 1 << 16, "mcrender l
 """Camera samples (light tracer: light paths) per compiled chunk: about half a second
 each on 2 loaded cores, so a timed run overshoots `T` by little and the per-chunk host
 work (accumulating values and splats) stays small."""
+
+SPPM_PHOTONS = 20_000
+"""Light paths per SPPM pass (`experiments/photon_mapping.py`'s full setting)."""
 
 OPEN_ENDED_SPP = 1 << 20
 """The spp a timed mcrender run is started with and never reaches (a square: the
@@ -176,6 +185,29 @@ def timed_render(scene, integrator, seconds: float, key, chunk: int):
         if result.seconds >= seconds:
             break
     return result
+
+
+class _TimeUp(Exception):
+    """Raised by `sppm_timed`'s callback to end the passes once the time is up."""
+
+
+def sppm_timed(scene, sppm: StochasticPPM, seconds: float, key):
+    """SPPM's image after the first pass that ends past `seconds` of render time (the
+    passes' own time, compilation excluded): the callback's snapshot of an open-ended run."""
+    last = {}
+
+    def stop_when_time_is_up(result):
+        last["result"] = result
+        if result.seconds >= seconds:
+            raise _TimeUp
+
+    try:
+        render_progressive_photons(
+            scene, sppm, passes=OPEN_ENDED_SPP, key=key, callback=stop_when_time_is_up
+        )
+    except _TimeUp:
+        pass
+    return last["result"]
 
 
 def luxcore_timed(lux_scene, engine: str, seconds: float, seed: int, args, lux):
@@ -269,7 +301,7 @@ def main(argv=None) -> list[dict]:
     scene = scenes.caustic((width, height), subdivisions=args.subdivisions)
     lux_scene = _luxcore.to_luxcore(scene, lux)
     engines = ["BIDIRCPU"] + ([] if args.no_pathcpu else ["PATHCPU"])
-    budget = args.reference_seconds + args.check_seconds + args.seconds * (3 + len(engines))
+    budget = args.reference_seconds + args.check_seconds + args.seconds * (4 + len(engines))
     print(
         f"{datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC, load average "
         f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}; {scene.source} {width}x{height}, "
@@ -288,6 +320,10 @@ def main(argv=None) -> list[dict]:
     }
     chunks = {name: chunk_spp(name, pixels) for name in methods}
     compile_s = {}
+    sppm = StochasticPPM(photons_per_pass=SPPM_PHOTONS, max_depth=depth, rr=None)
+    warm = render_progressive_photons(scene, sppm, passes=2, key=jax.random.fold_in(key, 9))
+    compile_s["mcrender SPPM"] = warm.compile_seconds
+    clock(f"mcrender SPPM: compiled ({warm.compile_seconds:.1f} s), {SPPM_PHOTONS} paths a pass")
     for m, (name, integrator) in enumerate(methods.items()):
         warm = render(
             scene, integrator, spp=chunks[name], key=jax.random.fold_in(key, 1 + m),
@@ -359,7 +395,7 @@ def main(argv=None) -> list[dict]:
     # Equal time, interleaving LuxCore's and mcrender's runs.
     order = ["LuxCore BIDIRCPU", "mcrender BDPT", "mcrender path"]
     order += ["LuxCore PATHCPU"] if "PATHCPU" in engines else []
-    order += ["mcrender light"]
+    order += ["mcrender light", "mcrender SPPM"]
     images, rows = {}, []
     for m, name in enumerate(order):
         if name.startswith("LuxCore"):
@@ -368,6 +404,10 @@ def main(argv=None) -> list[dict]:
                 lux_scene, engine, args.seconds, 1000 * (args.seed + 1) + 500 + m, args, lux
             )
             image, spp, seconds, compiled = result.image, result.spp, result.seconds, 0.0
+        elif name == "mcrender SPPM":
+            result = sppm_timed(scene, sppm, args.seconds, jax.random.fold_in(key, 10 + m))
+            image, spp, seconds = result.image.astype(np.float64), float(result.spp), result.seconds
+            compiled = compile_s[name]
         else:
             result = timed_render(
                 scene, methods[name], args.seconds, jax.random.fold_in(key, 10 + m), chunks[name]
