@@ -494,8 +494,8 @@ class Scene(eqx.Module):
           `"closest"` (the closest hit, blocked iff `t < t_max`): the same answer, since
           both use the same watertight test. The estimators' shadow rays take
           `"closest"`: XLA compiles a closest-hit traversal faster than an any-hit one
-          (the path tracer on a 5k-triangle box of spheres: about 3 s less), at about the
-          same run time for these short segments.
+          (the path tracer on a 372-triangle box of spheres: 2-4 s less;
+          `benchmarks/RESULTS.md`, round 6), at about the same run time.
 
         **Returns:**
 
