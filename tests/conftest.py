@@ -11,10 +11,6 @@
 - The test processes (both pytest-xdist workers, the notebooks' kernels, the
   subprocess tests) share one persistent compilation cache for the run
   (`mcrender.cache`), so a program that two of them build compiles once.
-- The files that take longest run first (`HEAVIEST_FIRST`, measured), so that the two
-  workers of `-n 2 --dist loadfile --no-loadscope-reorder` end together. xdist's default
-  order, by the number of tests per file, put the experiments and notebooks (few tests,
-  minutes each) last, and one worker ran them alone for minutes at the end.
 """
 
 import os
@@ -33,32 +29,6 @@ import pytest  # noqa: E402
 jax.config.update("jax_numpy_rank_promotion", "raise")
 
 SEED = 0
-
-HEAVIEST_FIRST = (
-    "test_experiments.py",
-    "test_path.py",
-    "test_bdpt.py",
-    "test_gradients.py",
-    "test_light.py",
-    "test_geometry.py",
-    "test_notebooks.py",
-    "test_photon_mapping.py",
-    "test_bsdf.py",
-    "test_inverse.py",
-    "test_direct.py",
-    "test_radiosity.py",
-    "test_ao.py",
-    "test_render.py",
-    "test_scene.py",
-    "test_readme.py",
-)
-"""Test files by their measured time on 2 cores, longest first; the others follow."""
-
-
-def pytest_collection_modifyitems(config, items):
-    """Run the longest files first (a stable sort: each file's own order is kept)."""
-    rank = {name: i for i, name in enumerate(HEAVIEST_FIRST)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
 
 
 @pytest.fixture
