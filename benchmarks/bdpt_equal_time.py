@@ -29,9 +29,10 @@ scene is grey (white surfaces, a white light, clear glass), so R, G and B agree.
 **Methods**, each on every core: mcrender `PathTracer`, `LightTracer` and
 `BidirectionalPathTracer` (power heuristic) at `max_depth = --depth`, and stochastic
 progressive photon mapping (`StochasticPPM`, 20,000 light paths a pass, `α = 2/3`, the
-same depth: biased and consistent), one JAX CPU device per core (`use_cpu_cores`); LuxCore `BIDIRCPU` and `PATHCPU` with as many native threads
-as mcrender has devices (2 here), no clamping, no denoiser, one-pixel box filter
-(`_luxcore`'s `NONE`), SOBOL sampler, adaptive sampling off.
+same depth: biased and consistent), one JAX CPU device per core (`use_cpu_cores`);
+LuxCore `BIDIRCPU` and `PATHCPU` with as many native threads as mcrender has devices
+(2 here), no clamping, no denoiser, one-pixel box filter (`_luxcore`'s `NONE`), SOBOL
+sampler, adaptive sampling off.
 
 **Depth and roulette: the like-for-like choice.** Roulette is **off in all five**
 (mcrender `rr=None`, LuxCore `path.russianroulette.depth` beyond reach). mcrender's
@@ -88,7 +89,6 @@ every method's image, the masks).
 """
 
 import argparse
-import csv
 import datetime
 import os
 import pathlib
@@ -102,6 +102,7 @@ HERE = pathlib.Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 sys.path.insert(1, str(HERE.parent / "experiments"))
 import _luxcore  # noqa: E402
+from _common import write_csv  # noqa: E402
 from light_tracing import caustic_region, first_hit_delta  # noqa: E402
 from validate_luxcore import compare  # noqa: E402
 from validate_mitsuba import grid_masks, print_table  # noqa: E402
@@ -281,13 +282,6 @@ def truncation(scene, masks, depth: int, spp: int, key, chunk: int, reference, c
             flush=True,
         )
     return rows
-
-
-def write_csv(path: pathlib.Path, rows: list[dict]) -> None:
-    with open(path, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
 
 
 def main(argv=None) -> list[dict]:

@@ -36,4 +36,3 @@ def key():
     """A fixed `jax.random` key; its seed is printed so a failure reproduces."""
     print(f"jax.random.key({SEED})")
     return jax.random.key(SEED)
-

@@ -247,7 +247,8 @@ class LightTracer(AbstractIntegrator):
         shadow_direction = jnp.where(sky, view, cam.point - start)
         t_max = jnp.where(sky, jnp.inf, 1.0 - _SHADOW_EPSILON)
         shadow_origin, shadow_direction = scene.masked_ray(useful, shadow_origin, shadow_direction)
-        visible = ~scene.occluded(shadow_origin, shadow_direction, t_max, path.time, query="closest")
+        blocked = scene.occluded(shadow_origin, shadow_direction, t_max, path.time, query="closest")
+        visible = ~blocked
         return Splats(position=raster, value=jnp.where(useful & visible, value, 0.0))
 
     def _survival(self, scene, si, beta: RGB, beta_1: RGB) -> Scalar:
