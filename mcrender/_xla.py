@@ -12,12 +12,17 @@ branches are identical is folded, hence the zeros in the branch never taken.)
 A reduction (`jnp.sum`) is vectorized differently for different batch shapes, which
 changes its last bit: a per-sample sum inside a batched kernel then depends on the
 chunk size or the device count. `ordered_sum` adds in a fixed order instead.
+
+Not XLA's but JAX's: under `vmap`, a loop whose carry starts the same for every sample
+and is made per-sample by its body is batched twice (the loop's batching rule iterates
+to a fixed point), a second trace of the whole body. `varying` makes such a carry
+per-sample from the start.
 """
 
 import jax
 import jax.numpy as jnp
 
-__all__ = ["materialize", "ordered_sum"]
+__all__ = ["materialize", "ordered_sum", "varying"]
 
 
 def materialize(tree, anchor):
@@ -51,3 +56,16 @@ def ordered_sum(x, axis: int = -1):
         half = x.shape[-1] // 2
         x = x[..., :half] + x[..., half:]
     return x[..., 0]
+
+
+def varying(tree, like):
+    """`tree`, unchanged, but batched under `vmap` wherever `like` is.
+
+    For the initial carry of a loop under `vmap` (see the module docstring): BDPT's
+    subpath walks and strategy loops trace in 15-25 % less time with it (the Cornell
+    box, depth 8), while the program grows by about 1 % (`select(p, x, x)` with a
+    per-sample `p`, which XLA folds to `x` only where both are one value), so it pays
+    only where the loop bodies are large.
+    """
+    flag = jnp.ravel(like)[0] == 0
+    return jax.tree.map(lambda x: jnp.where(flag, x, x), tree)

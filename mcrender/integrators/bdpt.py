@@ -70,6 +70,7 @@ import numpy as np
 
 from mcrender import geometry
 from mcrender._typing import RGB, Array, Bool, Float, Int, Scalar, Vec3
+from mcrender._xla import varying
 from mcrender.bsdf import IMPORTANCE, RADIANCE
 from mcrender.frame import dot, safe_divide
 from mcrender.integrators.base import AbstractIntegrator, Estimate, Splats
@@ -344,6 +345,7 @@ class BidirectionalPathTracer(AbstractIntegrator):
 
         origin, direction, pdf_dir = ray
         carry = (origin, direction, pdf_dir, beta, start, start_on_surface, jnp.array(True))
+        carry = varying(carry, origin)
         _, ((si, betas, pdf_fwd, delta, valid), prev_rev) = jax.lax.scan(
             step, carry, jnp.arange(steps, dtype=jnp.int32)
         )
@@ -421,7 +423,7 @@ class BidirectionalPathTracer(AbstractIntegrator):
                 new = (conn.value, weight, conn.raster, ray_o, ray_d, t_max)
                 return tuple(a.at[k].set(b) for a, b in zip(out, new, strict=True))
 
-            out = jax.lax.fori_loop(0, rows.size, body, out)
+            out = jax.lax.fori_loop(0, rows.size, body, varying(out, cam.pdf_fwd))
         values, weights, rasters, ray_o, ray_d, t_max = out
         times = jnp.broadcast_to(jnp.asarray(sample.time, jnp.float32), (n,))
         visible = ~scene.occluded(ray_o, ray_d, t_max, times, query="closest")

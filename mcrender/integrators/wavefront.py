@@ -28,6 +28,7 @@ from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
+import jax.extend
 import jax.numpy as jnp
 
 from mcrender._typing import RGB, Array, Bool, Float, Int
@@ -91,16 +92,19 @@ def run_wavefront(walk: Walk, num_samples: int, lanes: int) -> tuple[Float[Array
     def step(j, i, state):
         return walk.step(jnp.minimum(j, last), i, state)
 
-    # The emit buffer's layout, from one step of sample 0 (shapes only).
-    _, emit_shape = jax.eval_shape(step, jnp.int32(0), jnp.int32(0), walk.start(jnp.int32(0)))
+    j = jnp.arange(lanes, dtype=jnp.int32)
+    i = jnp.zeros(lanes, jnp.int32)
+    state = jax.vmap(fresh)(j)
+    # The lanes' step, traced once: its output shapes lay out the emit buffer.
+    lane_step, (_, emit_shape) = _traced_once(jax.vmap(step), j, i, state)
     emits = jax.tree.map(
-        lambda s: jnp.zeros((num_samples, walk.num_steps, *s.shape), s.dtype), emit_shape
+        lambda s: jnp.zeros((num_samples, walk.num_steps, *s.shape[1:]), s.dtype), emit_shape
     )
     values = jnp.zeros((num_samples, 3), jnp.float32)
 
     def iteration(carry):
         j, i, state, next_j, values, emits = carry
-        state, emit = jax.vmap(step)(j, i, state)
+        state, emit = lane_step(j, i, state)
         live = j < num_samples
         row = jnp.where(live, j, num_samples)
         emits = jax.tree.map(lambda buffer, e: buffer.at[row, i].set(e, mode="drop"), emits, emit)
@@ -125,10 +129,22 @@ def run_wavefront(walk: Walk, num_samples: int, lanes: int) -> tuple[Float[Array
         next_j = next_j + jnp.minimum(jnp.sum(done, dtype=jnp.int32), refills)
         return j, i, state, next_j, values, emits
 
-    j = jnp.arange(lanes, dtype=jnp.int32)
-    carry = (j, jnp.zeros(lanes, jnp.int32), jax.vmap(fresh)(j), jnp.int32(lanes), values, emits)
+    carry = (j, i, state, jnp.int32(lanes), values, emits)
     carry = jax.lax.while_loop(lambda c: jnp.any(c[0] < num_samples), iteration, carry)
     return carry[4], carry[5]
+
+
+def _traced_once(fn: Callable, *args) -> tuple[Callable, Any]:
+    """`(traced, out_shape)`: `fn` traced once at the shapes of `args`.
+
+    `traced(*args)` inlines that trace, so the program is the one `fn(*args)` gives,
+    while its shapes (which size the buffers around a loop that calls it) cost no
+    second trace: tracing a step is a third of an estimator's compile time.
+    """
+    closed, out_shape = jax.make_jaxpr(fn, return_shape=True)(*args)
+    call = jax.extend.core.jaxpr_as_fun(closed)
+    out_tree = jax.tree.structure(out_shape)
+    return lambda *a: jax.tree.unflatten(out_tree, call(*jax.tree.leaves(a))), out_shape
 
 
 def _select(mask: Bool[Array, " n"], a: Array, b: Array) -> Array:
