@@ -461,9 +461,10 @@ def render(
     not move geometry (materials, emission). Memory: reverse mode keeps one chunk of
     `chunk_spp` samples per pixel at a time (`PathTracer(adjoint="replay")` also makes
     it independent of the path depth). Traced renders run on every device too, each
-    evaluating its own pixels (`use_cpu_cores` speeds gradients up as it does images);
-    their image is bitwise the same on any number of devices, their gradient the same up
-    to the rounding of the sum over devices.
+    evaluating its own blocks of pixels (`use_cpu_cores` speeds gradients up as it does
+    images); their image and gradient are bitwise the same on 1, 2, 4 or 8 devices (a
+    fixed number of pixel blocks, `GRADIENT_BLOCKS`, each with its own copy of the
+    parameters; `_render_traced`).
     """
     if _is_traced(scene, integrator, key):
         aovs = _check(scene, integrator, spp, chunk_spp, pixel_filter, aovs, crop)
@@ -517,47 +518,110 @@ def _is_traced(*trees) -> bool:
     return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(trees))
 
 
+GRADIENT_BLOCKS = 8
+"""Pixel blocks of a traced render, a number that does not depend on the device count."""
+
+
+def _gradient_blocks(devices: int) -> int:
+    """`GRADIENT_BLOCKS`, or the device count where that does not divide it."""
+    return GRADIENT_BLOCKS if GRADIENT_BLOCKS % devices == 0 else devices
+
+
+COPIED_PARAMETER_SIZE = 1 << 16
+"""Traced float arrays up to this many elements get a copy per pixel block."""
+
+
+def _is_copied(x) -> bool:
+    """Whether `x` is a traced float array small enough to copy per block (a parameter)."""
+    return (
+        isinstance(x, jax.core.Tracer)
+        and jnp.issubdtype(x.dtype, jnp.inexact)
+        and x.size <= COPIED_PARAMETER_SIZE
+    )
+
+
+def _per_block_copies(tree, blocks: int):
+    """`(copies, fixed)`: the traced float leaves of `tree` stacked `blocks` times, and the rest.
+
+    Block `b` computes with copy `b`, so reverse mode gives each block its own cotangent,
+    and the transpose of the stack adds the `blocks` cotangents one after another in
+    block order, the same on any device count. (A leaf shared by every device has its
+    cotangent summed over the devices instead, which rounds differently on 1 and on 2.)
+    Only parameters are copied (`COPIED_PARAMETER_SIZE`: albedos, radiances, BRDF
+    parameters); a larger traced array, such as a traced mesh or measured table, is
+    shared, and its gradient is the same on any device count up to that rounding.
+    """
+    traced, fixed = eqx.partition(tree, _is_copied)
+    return jax.tree.map(lambda x: jnp.stack([x] * blocks), traced), fixed
+
+
 def _render_traced(
     scene, integrator, spp: int, key, chunk_spp: int, filt, aovs, layout
 ) -> RenderResult:
     r"""`render` as one traceable function: differentiable, jittable, no host work.
 
     The same estimate `I_q = (1/N) Σ_s v_{s,q}` as the host loop, with float32 sums
-    (equal up to summation rounding). Each device evaluates its own pixel slots
-    (`shard_map`), as concrete renders do; a chunk's splat images, made by every device's
-    light paths, are summed over the devices (`psum`) before each device adds its pixels'
-    rows. Chunks of `chunk_spp` samples run in a `lax.scan` whose body is
-    `jax.checkpoint`-ed, so reverse mode keeps one chunk's intermediate values at a time
-    (it recomputes each chunk's forward pass during the backward pass). Samples past
-    `spp` in the last chunk are masked out; non-finite samples count 0 and are counted
-    in `nonfinite` (no warning can be raised under a trace).
+    (equal up to summation rounding). The pixel slots are cut into `B` blocks
+    (`GRADIENT_BLOCKS`); each device evaluates its own blocks one after another
+    (`shard_map`, then `lax.map`), each block with its own copy of the traced parameters
+    (`_per_block_copies`). The block programs do not depend on the device count, and
+    the blocks' gradients are added in block order, so image and gradient are bitwise the
+    same on any device count that divides `B`. A chunk's splat image, made by the light
+    paths of every block, is the blocks' splat images added in block order. Chunks of
+    `chunk_spp` samples run in a `lax.scan` whose body is `jax.checkpoint`-ed, so reverse
+    mode keeps one chunk's intermediate values at a time (it recomputes each chunk's
+    forward pass during the backward pass). Samples past `spp` in the last chunk are
+    masked out; non-finite samples count 0 and are counted in `nonfinite` (no warning
+    can be raised under a trace).
     """
     slots, shown, (width, height) = layout
     resolution = scene.camera.resolution
     strata = Strata.for_spp(spp)
     offsets = jnp.arange(0, spp, chunk_spp, dtype=jnp.uint32)
     devices = jax.devices()
-    padded = -(-slots.size // len(devices)) * len(devices)
+    blocks = _gradient_blocks(len(devices))
+    padded = -(-slots.size // blocks) * blocks
     index = np.minimum(np.arange(padded), slots.size - 1)
-    pixels = jnp.asarray(slots[index], jnp.uint32)
-    live = jnp.asarray(np.arange(padded) < slots.size)
+    pixels = jnp.asarray(slots[index], jnp.uint32).reshape(blocks, -1)
+    live = jnp.asarray(np.arange(padded) < slots.size).reshape(blocks, -1)
+    integrator.check_traced(scene)
+    copies, fixed = _per_block_copies((scene, integrator), blocks)
     aov_channels = sum(AOVS[a] for a in aovs)
     mesh = Mesh(np.asarray(devices), ("pixels",))
 
-    def local(pixels, live):
-        def add_chunk(sums, first):
+    def local(pixels, live, copies):
+        """The device's blocks: `(blocks / devices, pixels per block)`."""
+
+        def block_chunk(first, block):
+            """One block's chunk: values, its splat image (or `None`), AOVs."""
+            block_pixels, block_live, copy = block
+            block_scene, block_integrator = eqx.combine(copy, fixed)
             (values, splats), aov = _chunk_values(
-                scene, integrator, key, pixels, first, chunk_spp, strata, filt, aovs, traced=True
+                block_scene, block_integrator, key, block_pixels, first, chunk_spp, strata,
+                filt, aovs, traced=True,
+            )  # fmt: skip
+            if splats is None:
+                return values, None, aov
+            value = jnp.where(block_live[:, None, None, None], splats.value, 0.0)
+
+            def image(p, v):
+                return splat_image_traced(filt, p.reshape(-1, 2), v.reshape(-1, 3), resolution)
+
+            images, _ = jax.vmap(image, in_axes=1, out_axes=(1, 0))(splats.position, value)
+            return values, images, aov
+
+        def add_chunk(sums, first):
+            values, images, aov = jax.lax.map(
+                lambda block: block_chunk(first, block), (pixels, live, copies)
             )
-            if splats is not None:  # each sample index's splat image, (pixels, chunk, 3)
-                value = jnp.where(live[:, None, None, None], splats.value, 0.0)
-
-                def image(p, v):
-                    return splat_image_traced(filt, p.reshape(-1, 2), v.reshape(-1, 3), resolution)
-
-                images, _ = jax.vmap(image, in_axes=1, out_axes=(1, 0))(splats.position, value)
-                images = jax.lax.psum(images, "pixels")  # every device's light paths
+            if images is not None:  # each sample index's splat image, (pixels, chunk, 3)
+                every = jax.lax.all_gather(images, "pixels", tiled=True)
+                images = every[0]
+                for b in range(1, every.shape[0]):  # every block's light paths, in order
+                    images = images + every[b]
                 values = values + images[pixels.astype(jnp.int32)]
+            values = values.reshape(-1, *values.shape[2:])
+            aov = None if aov is None else aov.reshape(-1, *aov.shape[2:])
             in_range = ((first + jnp.arange(chunk_spp, dtype=jnp.uint32)) < spp)[None, :]
             finite = jnp.all(jnp.isfinite(values), axis=-1)
             values = jnp.where((finite & in_range)[..., None], values, 0.0)
@@ -571,7 +635,7 @@ def _render_traced(
                 aov_total,
             ), None
 
-        n = pixels.shape[0]
+        n = pixels.size
         zeros = jnp.zeros((n, 3), jnp.float32)
         sums = (zeros, zeros, jnp.zeros(n, jnp.int32), jnp.zeros((n, aov_channels), jnp.float32))
         if offsets.shape[0] == 1:
@@ -581,9 +645,9 @@ def _render_traced(
         return sums
 
     spec = PartitionSpec("pixels")
-    sums = jax.shard_map(local, mesh=mesh, in_specs=(spec, spec), out_specs=spec, check_vma=False)(
-        pixels, live
-    )
+    sums = jax.shard_map(
+        local, mesh=mesh, in_specs=(spec, spec, spec), out_specs=spec, check_vma=False
+    )(pixels, live, copies)
     total, total_sq, bad, aov_total = (x[: slots.size][shown] for x in sums)
     mean = total / spp
     variance = jnp.maximum(total_sq - spp * mean * mean, 0.0) / max(spp - 1, 1)

@@ -189,9 +189,9 @@ def _traced_image_and_gradient(scene):
 
 
 def test_bitwise_identical_on_two_devices(box, tmp_path):
-    # Concrete renders are bitwise the same on two devices; differentiated ones too for the
-    # image, and for the gradient up to the rounding of the sum over the devices' pixels
-    # (each device's cotangent is reduced on its own, then the two are added).
+    # Concrete renders are bitwise the same on two devices; differentiated ones too, image
+    # and gradient (a fixed number of pixel blocks, each with its own copy of the albedo,
+    # their gradients added in block order).
     out = tmp_path / "two.npz"
     script = _TWO_DEVICES.format(tests=os.path.dirname(__file__), out=str(out))
     subprocess.run([sys.executable, "-c", script], check=True, timeout=600)
@@ -200,7 +200,7 @@ def test_bitwise_identical_on_two_devices(box, tmp_path):
     np.testing.assert_array_equal(two["image"], one)
     image, gradient = _traced_image_and_gradient(box)
     np.testing.assert_array_equal(two["traced"], image)
-    np.testing.assert_allclose(two["gradient"], gradient, rtol=1e-5)
+    np.testing.assert_array_equal(two["gradient"], gradient)
     assert np.all(np.abs(gradient) > 0)
 
 

@@ -129,6 +129,13 @@ class AbstractIntegrator(eqx.Module):
         """One sample's camera-sample value and splats; by default `radiance`, no splats."""
         return Estimate(_radiance_of(self, scene, sample), None)
 
+    def check_traced(self, scene) -> None:
+        """Raise if a traced render of `scene` (as its caller traces it) cannot be done.
+
+        `mcrender.render` calls it before its loops, where `scene`'s leaves still show how
+        they are being transformed (`jax.jvp`, `jax.grad`, ...). Nothing by default.
+        """
+
     @property
     def num_splats(self) -> int:
         """How many splats one sample makes (a static bound; 0: a camera integrator)."""

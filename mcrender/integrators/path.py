@@ -214,6 +214,11 @@ class PathTracer(AbstractIntegrator):
         """The loop length: `max_depth`, or `depth_bound` without a depth limit."""
         return self.depth_bound if self.max_depth is None else self.max_depth
 
+    def check_traced(self, scene) -> None:
+        """Forward mode through the replay adjoint: a `TypeError` that names the way out."""
+        if self.adjoint == "replay" and _in_forward_mode(differentiable_parameters(scene)[0]):
+            raise TypeError(_REPLAY_FORWARD_MODE)
+
     def radiance(
         self, scene, origin: Vec3, direction: Vec3, time: Scalar, sampler: Sampler
     ) -> tuple[RGB, dict]:
@@ -231,9 +236,8 @@ class PathTracer(AbstractIntegrator):
         `(rgb, {"depth": int32, "escaped": bool})`.
         """
         if self.adjoint == "replay":
+            self.check_traced(scene)
             parameters, rest = differentiable_parameters(scene)
-            if _in_forward_mode(parameters):
-                raise TypeError(_REPLAY_FORWARD_MODE)
             return _replay_radiance(self, parameters, rest, origin, direction, time, sampler)
         path = self._trace(scene, origin, direction, time, sampler)
         return path.radiance, {"depth": path.depth, "escaped": path.escaped}
