@@ -134,8 +134,9 @@ def _chunk_values(
     """The estimates of samples `first_sample + [0, chunk)` of every pixel in `pixels`.
 
     Sample `j = p · chunk + s` is sample `first_sample + s` of the `p`-th pixel. A
-    concrete render lets the integrator schedule its samples (`sample_values`); a traced
-    one (differentiated) vmaps its per-sample `estimate`. Returns the values as
+    concrete render lets the integrator schedule its samples (`sample_values`);
+    `traced=True` vmaps its per-sample `estimate`, as differentiated renders do
+    (`_render_traced`). Returns the values as
     `(pixels, chunk, 3)` and the splats as `(pixels, chunk, m, ...)` (or `None`), and the
     first-hit AOVs `(pixels, chunk, c)` of the camera samples (or `None`).
     """
@@ -527,8 +528,9 @@ def _gradient_blocks(devices: int) -> int:
     return GRADIENT_BLOCKS if GRADIENT_BLOCKS % devices == 0 else devices
 
 
-COPIED_PARAMETER_SIZE = 1 << 16
-"""Traced float arrays up to this many elements get a copy per pixel block."""
+COPIED_PARAMETER_SIZE = 4096
+"""Traced float arrays up to this many elements get a copy per pixel block (each sample
+reads its block's copy, so larger ones could cost a copy per sample)."""
 
 
 def _is_copied(x) -> bool:
@@ -548,7 +550,7 @@ def _per_block_copies(tree, blocks: int):
     block order, the same on any device count. (A leaf shared by every device has its
     cotangent summed over the devices instead, which rounds differently on 1 and on 2.)
     Only parameters are copied (`COPIED_PARAMETER_SIZE`: albedos, radiances, BRDF
-    parameters); a larger traced array, such as a traced mesh or measured table, is
+    parameters); a larger traced array, such as a traced mesh or a measured table, is
     shared, and its gradient is the same on any device count up to that rounding.
     """
     traced, fixed = eqx.partition(tree, _is_copied)
@@ -562,12 +564,15 @@ def _render_traced(
 
     The same estimate `I_q = (1/N) Σ_s v_{s,q}` as the host loop, with float32 sums
     (equal up to summation rounding). The pixel slots are cut into `B` blocks
-    (`GRADIENT_BLOCKS`); each device evaluates its own blocks one after another
-    (`shard_map`, then `lax.map`), each block with its own copy of the traced parameters
-    (`_per_block_copies`). The block programs do not depend on the device count, and
-    the blocks' gradients are added in block order, so image and gradient are bitwise the
-    same on any device count that divides `B`. A chunk's splat image, made by the light
-    paths of every block, is the blocks' splat images added in block order. Chunks of
+    (`GRADIENT_BLOCKS`), each device evaluates its own blocks (`shard_map`), and every
+    sample computes with its block's copy of the traced parameters
+    (`_per_block_copies`). Reverse mode then scatters each sample's cotangent into its
+    block's copy in sample order, and the transpose of the copying adds the blocks'
+    gradients in block order: image and gradient are bitwise the same on any device
+    count that divides `B`. A chunk's splat image, made by the light paths of every
+    block, is the blocks' splat images added in block order. (A `lax.map` over the
+    blocks, each with its copy, was as exact but compiled 1.3-2 s longer: its reverse
+    pass stacks every residual of the block.) Chunks of
     `chunk_spp` samples run in a `lax.scan` whose body is `jax.checkpoint`-ed, so reverse
     mode keeps one chunk's intermediate values at a time (it recomputes each chunk's
     forward pass during the backward pass). Samples past `spp` in the last chunk are
@@ -592,28 +597,45 @@ def _render_traced(
     def local(pixels, live, copies):
         """The device's blocks: `(blocks / devices, pixels per block)`."""
 
-        def block_chunk(first, block):
-            """One block's chunk: values, its splat image (or `None`), AOVs."""
-            block_pixels, block_live, copy = block
-            block_scene, block_integrator = eqx.combine(copy, fixed)
-            (values, splats), aov = _chunk_values(
-                block_scene, block_integrator, key, block_pixels, first, chunk_spp, strata,
-                filt, aovs, traced=True,
-            )  # fmt: skip
+        def chunk_values(first):
+            """The device's chunk: sample `j` computes with its block's parameter copy.
+
+            Reverse mode scatters each sample's cotangent into its block's copy, in sample
+            order; the per-block splat images are added in block order.
+            """
+            flat = pixels.reshape(-1)
+            samples_per_block = pixels.shape[1] * chunk_spp
+
+            def one(j):
+                copy = jax.tree.map(lambda c: c[j // samples_per_block], copies)
+                block_scene, block_integrator = eqx.combine(copy, fixed)
+                index = first + (j % chunk_spp).astype(jnp.uint32)
+                sample = camera_sample(block_scene, key, flat[j // chunk_spp], index, strata, filt)
+                estimate = block_integrator.estimate(block_scene, sample)
+                aov = first_hit_aovs(block_scene, sample, aovs) if aovs else None
+                return estimate, aov
+
+            (values, splats), aov = jax.vmap(one)(jnp.arange(flat.size * chunk_spp))
+            blocked = lambda x: x.reshape(*pixels.shape, chunk_spp, *x.shape[1:])  # noqa: E731
+            values, aov = blocked(values), None if aov is None else blocked(aov)
             if splats is None:
                 return values, None, aov
-            value = jnp.where(block_live[:, None, None, None], splats.value, 0.0)
+            splats = jax.tree.map(blocked, splats)
 
-            def image(p, v):
-                return splat_image_traced(filt, p.reshape(-1, 2), v.reshape(-1, 3), resolution)
+            def block_images(block):
+                position, value, block_live = block
+                value = jnp.where(block_live[:, None, None, None], value, 0.0)
 
-            images, _ = jax.vmap(image, in_axes=1, out_axes=(1, 0))(splats.position, value)
+                def image(p, v):
+                    return splat_image_traced(filt, p.reshape(-1, 2), v.reshape(-1, 3), resolution)
+
+                return jax.vmap(image, in_axes=1, out_axes=(1, 0))(position, value)[0]
+
+            images = jax.lax.map(block_images, (splats.position, splats.value, live))
             return values, images, aov
 
         def add_chunk(sums, first):
-            values, images, aov = jax.lax.map(
-                lambda block: block_chunk(first, block), (pixels, live, copies)
-            )
+            values, images, aov = chunk_values(first)
             if images is not None:  # each sample index's splat image, (pixels, chunk, 3)
                 every = jax.lax.all_gather(images, "pixels", tiled=True)
                 images = every[0]
