@@ -9,10 +9,10 @@
 2. `jit(grad)` of an L2 loss of a 64x64, 16-spp `PathTracer(max_depth=8)` render
    (frozen sampling) with respect to one albedo, in a fresh process per device count
    (`use_cpu_cores(n)` must come before any JAX work): the first call (compile and
-   run) and the best of 3 later calls, and the gradient itself (equal across device
-   counts to float32 rounding).
+   run) and the best of 3 later calls, and the gradient itself (bitwise the same on
+   1 and 2 devices).
 
-Numbers: `benchmarks/RESULTS.md`, round 5.
+Numbers: `benchmarks/RESULTS.md`, rounds 5-7.
 """
 
 import argparse
