@@ -139,7 +139,7 @@ def _traced_once(fn: Callable, *args) -> tuple[Callable, Any]:
 
     `traced(*args)` inlines that trace, so the program is the one `fn(*args)` gives,
     while its shapes (which size the buffers around a loop that calls it) cost no
-    second trace: tracing a step is a third of an estimator's compile time.
+    second trace (tracing is a quarter to a third of an estimator's compile time).
     """
     closed, out_shape = jax.make_jaxpr(fn, return_shape=True)(*args)
     call = jax.extend.core.jaxpr_as_fun(closed)
