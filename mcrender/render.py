@@ -462,10 +462,10 @@ def render(
     not move geometry (materials, emission). Memory: reverse mode keeps one chunk of
     `chunk_spp` samples per pixel at a time (`PathTracer(adjoint="replay")` also makes
     it independent of the path depth). Traced renders run on every device too, each
-    evaluating its own blocks of pixels (`use_cpu_cores` speeds gradients up as it does
-    images); their image and gradient are bitwise the same on 1, 2, 4 or 8 devices (a
-    fixed number of pixel blocks, `GRADIENT_BLOCKS`, each with its own copy of the
-    parameters; `_render_traced`).
+    evaluating its own blocks of pixels (two CPU devices made a 64x64 gradient 5-11 %
+    faster, `benchmarks/RESULTS.md` round 7); their image and gradient are bitwise the
+    same on 1, 2, 4 or 8 devices (a fixed number of pixel blocks, `GRADIENT_BLOCKS`,
+    each with its own copy of the parameters; `_render_traced`).
     """
     if _is_traced(scene, integrator, key):
         aovs = _check(scene, integrator, spp, chunk_spp, pixel_filter, aovs, crop)
