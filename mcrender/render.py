@@ -129,34 +129,44 @@ class RenderResult(eqx.Module):
 
 
 def _chunk_values(
-    scene, integrator, key, pixels, first_sample, chunk: int, strata, filt, aovs=(), *, traced=False
-) -> tuple[Estimate, Array | None]:
+    scene, integrator, key, pixels, first_sample, chunk: int, strata, filt, aovs=(), *,
+    traced=False, at=None,
+) -> tuple[Estimate, Array | None]:  # fmt: skip
     """The estimates of samples `first_sample + [0, chunk)` of every pixel in `pixels`.
 
     Sample `j = p · chunk + s` is sample `first_sample + s` of the `p`-th pixel. A
     concrete render lets the integrator schedule its samples (`sample_values`);
-    `traced=True` vmaps its per-sample `estimate`, as differentiated renders do
-    (`_render_traced`). Returns the values as
+    `traced=True` vmaps the per-sample `estimate`, as differentiated renders do, with
+    sample `j` computing with `at(j)`'s `(scene, integrator)` (default: the given ones;
+    `_render_traced` gives each pixel block its own parameters). Returns the values as
     `(pixels, chunk, 3)` and the splats as `(pixels, chunk, m, ...)` (or `None`), and the
     first-hit AOVs `(pixels, chunk, c)` of the camera samples (or `None`).
     """
 
-    def sample_of(j):
+    def sample_of(j, scene=scene):
         sample = first_sample + (j % chunk).astype(jnp.uint32)
         return camera_sample(scene, key, pixels[j // chunk], sample, strata, filt)
 
     num_samples = pixels.shape[0] * chunk
-    schedule = AbstractIntegrator.sample_values if traced else type(integrator).sample_values
-    values, splats = schedule(integrator, scene, sample_of, num_samples)
+    j = jnp.arange(num_samples, dtype=jnp.int32)
+    if traced:
+        at = (lambda _: (scene, integrator)) if at is None else at
+
+        def one(i):
+            sample_scene, sample_integrator = at(i)
+            sample = sample_of(i, sample_scene)
+            aov = first_hit_aovs(sample_scene, sample, aovs) if aovs else None
+            return sample_integrator.estimate(sample_scene, sample), aov
+
+        (values, splats), aov = jax.vmap(one)(j)
+    else:
+        values, splats = type(integrator).sample_values(integrator, scene, sample_of, num_samples)
+        aov = jax.vmap(lambda i: first_hit_aovs(scene, sample_of(i), aovs))(j) if aovs else None
     by_pixel = lambda x: x.reshape(pixels.shape[0], chunk, *x.shape[1:])  # noqa: E731
     estimate = Estimate(
         by_pixel(values), None if splats is None else jax.tree.map(by_pixel, splats)
     )
-    if not aovs:
-        return estimate, None
-    j = jnp.arange(num_samples, dtype=jnp.int32)
-    aov = jax.vmap(lambda i: first_hit_aovs(scene, sample_of(i), aovs))(j)
-    return estimate, by_pixel(aov)
+    return estimate, None if aov is None else by_pixel(aov)
 
 
 def _sharded_chunk_values(
@@ -603,20 +613,17 @@ def _render_traced(
             Reverse mode scatters each sample's cotangent into its block's copy, in sample
             order; the per-block splat images are added in block order.
             """
-            flat = pixels.reshape(-1)
             samples_per_block = pixels.shape[1] * chunk_spp
 
-            def one(j):
+            def at(j):
                 copy = jax.tree.map(lambda c: c[j // samples_per_block], copies)
-                block_scene, block_integrator = eqx.combine(copy, fixed)
-                index = first + (j % chunk_spp).astype(jnp.uint32)
-                sample = camera_sample(block_scene, key, flat[j // chunk_spp], index, strata, filt)
-                estimate = block_integrator.estimate(block_scene, sample)
-                aov = first_hit_aovs(block_scene, sample, aovs) if aovs else None
-                return estimate, aov
+                return eqx.combine(copy, fixed)
 
-            (values, splats), aov = jax.vmap(one)(jnp.arange(flat.size * chunk_spp))
-            blocked = lambda x: x.reshape(*pixels.shape, chunk_spp, *x.shape[1:])  # noqa: E731
+            (values, splats), aov = _chunk_values(
+                scene, integrator, key, pixels.reshape(-1), first, chunk_spp, strata, filt,
+                aovs, traced=True, at=at,
+            )  # fmt: skip
+            blocked = lambda x: x.reshape(*pixels.shape, *x.shape[1:])  # noqa: E731
             values, aov = blocked(values), None if aov is None else blocked(aov)
             if splats is None:
                 return values, None, aov
