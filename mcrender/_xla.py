@@ -13,16 +13,25 @@ A reduction (`jnp.sum`) is vectorized differently for different batch shapes, wh
 changes its last bit: a per-sample sum inside a batched kernel then depends on the
 chunk size or the device count. `ordered_sum` adds in a fixed order instead.
 
+A function traced under `jit` that closes over concrete arrays (a user's
+`lambda albedo: render(with_albedo(scene, albedo), ...)` closes over the scene's
+mesh) compiles them as constants, and XLA's CPU passes then fuse and duplicate the
+work around them differently: a differentiated render of a 36-triangle Cornell box
+ran 2-5x slower and compiled 4 s longer than with the same arrays as arguments.
+`opaque_constants` hides them behind an optimization barrier, which XLA keeps long
+enough to treat them as run-time values.
+
 Not XLA's but JAX's: under `vmap`, a loop whose carry starts the same for every sample
 and is made per-sample by its body is batched twice (the loop's batching rule iterates
 to a fixed point), a second trace of the whole body. `varying` makes such a carry
 per-sample from the start.
 """
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-__all__ = ["materialize", "ordered_sum", "varying"]
+__all__ = ["materialize", "opaque_constants", "ordered_sum", "varying"]
 
 
 def materialize(tree, anchor):
@@ -38,6 +47,20 @@ def materialize(tree, anchor):
     """
     token = jnp.ravel(anchor)[0] >= 0
     return jax.lax.cond(token, lambda x: x, lambda x: jax.tree.map(jnp.zeros_like, x), tree)
+
+
+def opaque_constants(tree):
+    """`tree` with its concrete arrays (not tracers) passed through an optimization barrier.
+
+    Under a trace the result holds the same values, as run-time values rather than
+    compile-time constants (the module docstring says why that matters). Tracers are
+    left alone, so differentiation does not see the barrier.
+    """
+    constant = lambda x: eqx.is_array(x) and not isinstance(x, jax.core.Tracer)  # noqa: E731
+    constants, rest = eqx.partition(tree, constant)
+    if not jax.tree.leaves(constants):
+        return tree
+    return eqx.combine(jax.lax.optimization_barrier(constants), rest)
 
 
 def ordered_sum(x, axis: int = -1):

@@ -832,7 +832,9 @@ def _renders_with_jacobians(image_fn, treedef, static, leaves, keys, target, inv
     """Per key: the image `(H, W, 3)`, its Jacobian `(P, H, W, 3)` and its mean's variance.
 
     One forward-mode pass per key with the `P` unit tangents batched (`jax.jvp` under
-    `vmap`, as `jax.jacfwd`), both keys batched too: one compiled render program.
+    `vmap`, as `jax.jacfwd`), the keys one after another in a `lax.map`: one compiled
+    render program. (Batching the keys too traced the render 0.8 s longer, a third of
+    the trace, for no faster run: one key's render is already a batch of every sample.)
     """
     shapes = tuple(leaf.shape for leaf in leaves)
     z0 = jnp.concatenate([jnp.ravel(leaf) for leaf in leaves])
@@ -852,7 +854,7 @@ def _renders_with_jacobians(image_fn, treedef, static, leaves, keys, target, inv
         image, jacobian, variance = jax.vmap(tangent, out_axes=(None, 0, None))(basis)
         return image, jacobian, variance
 
-    return jax.vmap(linearize)(keys)
+    return jax.lax.map(linearize, keys)
 
 
 def _linearization(image_fn, treedef, static, leaves, key, step, target, weight, inverse_variance):

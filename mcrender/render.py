@@ -43,6 +43,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from mcrender import rng
 from mcrender._typing import Array
+from mcrender._xla import opaque_constants
 from mcrender.film import (
     AOVS,
     FILTERS,
@@ -585,7 +586,10 @@ def _render_traced(
     pass stacks every residual of the block.) Chunks of
     `chunk_spp` samples run in a `lax.scan` whose body is `jax.checkpoint`-ed, so reverse
     mode keeps one chunk's intermediate values at a time (it recomputes each chunk's
-    forward pass during the backward pass). Samples past `spp` in the last chunk are
+    forward pass during the backward pass). The scene's concrete arrays (the mesh a
+    user's closure holds) reach the samples as run-time values (`opaque_constants`):
+    as compile-time constants they made a differentiated render of a 36-triangle box
+    run 2-5x slower and compile 4 s longer. Samples past `spp` in the last chunk are
     masked out; non-finite samples count 0 and are counted in `nonfinite` (no warning
     can be raised under a trace).
     """
@@ -606,6 +610,7 @@ def _render_traced(
 
     def local(pixels, live, copies):
         """The device's blocks: `(blocks / devices, pixels per block)`."""
+        fixed_values = opaque_constants(fixed)
 
         def chunk_values(first):
             """The device's chunk: sample `j` computes with its block's parameter copy.
@@ -617,7 +622,7 @@ def _render_traced(
 
             def at(j):
                 copy = jax.tree.map(lambda c: c[j // samples_per_block], copies)
-                return eqx.combine(copy, fixed)
+                return eqx.combine(copy, fixed_values)
 
             (values, splats), aov = _chunk_values(
                 scene, integrator, key, pixels.reshape(-1), first, chunk_spp, strata, filt,

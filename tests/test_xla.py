@@ -1,11 +1,12 @@
 """`mcrender._xla`: `materialize` is the identity (traced or not, batched or not,
-differentiable); `ordered_sum` is the sum, bitwise the same for any batch shape."""
+differentiable); `ordered_sum` is the sum, bitwise the same for any batch shape;
+`opaque_constants` hides a traced function's constants and leaves its tracers alone."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mcrender._xla import materialize, ordered_sum
+from mcrender._xla import materialize, opaque_constants, ordered_sum
 
 
 def test_materialize_is_the_identity_under_jit_vmap_and_grad():
@@ -31,3 +32,20 @@ def test_ordered_sum_is_the_sum_and_does_not_depend_on_the_batch_shape():
     np.testing.assert_array_equal(jax.vmap(jax.jit(ordered_sum))(x[:, None])[:, 0], total)
     np.testing.assert_array_equal(ordered_sum(x.T, axis=0), total)
     assert ordered_sum(jnp.zeros((4, 0))).shape == (4,)
+
+
+def test_opaque_constants_hides_constants_not_tracers():
+    table = np.linspace(0.0, 1.0, 5, dtype=np.float32)  # a closed-over constant
+
+    def f(x):
+        consts, traced = opaque_constants((table, x))
+        assert traced is x  # a tracer passes through untouched: differentiation is as before
+        return jnp.sum(consts * traced)
+
+    x = jnp.arange(5.0)
+    jaxpr = str(jax.make_jaxpr(f)(x))
+    assert "optimization_barrier" in jaxpr
+    np.testing.assert_allclose(jax.jit(f)(x), table @ np.arange(5.0))
+    np.testing.assert_allclose(jax.grad(f)(x), table)
+    # Nothing to hide: no barrier in the program.
+    assert "optimization_barrier" not in str(jax.make_jaxpr(lambda y: opaque_constants(y))(x))
