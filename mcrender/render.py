@@ -473,8 +473,8 @@ def render(
     not move geometry (materials, emission). Memory: reverse mode keeps one chunk of
     `chunk_spp` samples per pixel at a time (`PathTracer(adjoint="replay")` also makes
     it independent of the path depth). Traced renders run on every device too, each
-    evaluating its own blocks of pixels (two CPU devices made a 64x64 gradient 5-11 %
-    faster, `benchmarks/RESULTS.md` round 7); their image and gradient are bitwise the
+    evaluating its own blocks of pixels (two CPU devices made a 64x64 gradient 1.4-1.9x
+    faster, `benchmarks/RESULTS.md` round 8); their image and gradient are bitwise the
     same on 1, 2, 4 or 8 devices (a fixed number of pixel blocks, `GRADIENT_BLOCKS`,
     each with its own copy of the parameters; `_render_traced`).
     """
