@@ -17,7 +17,8 @@ A function traced under `jit` that closes over concrete arrays (a user's
 `lambda albedo: render(with_albedo(scene, albedo), ...)` closes over the scene's
 mesh) compiles them as constants, and XLA's CPU passes then fuse and duplicate the
 work around them differently: a differentiated render of a 36-triangle Cornell box
-ran 2-5x slower and compiled 4 s longer than with the same arrays as arguments.
+ran 1.4-1.9x slower and compiled 2-4 s longer than with the same arrays as run-time
+values (`benchmarks/RESULTS.md`, round 8).
 `opaque_constants` hides them behind an optimization barrier, which XLA keeps long
 enough to treat them as run-time values.
 

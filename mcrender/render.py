@@ -589,7 +589,7 @@ def _render_traced(
     forward pass during the backward pass). The scene's concrete arrays (the mesh a
     user's closure holds) reach the samples as run-time values (`opaque_constants`):
     as compile-time constants they made a differentiated render of a 36-triangle box
-    run 2-5x slower and compile 4 s longer. Samples past `spp` in the last chunk are
+    run 1.4-1.9x slower and compile 2-4 s longer. Samples past `spp` in the last chunk are
     masked out; non-finite samples count 0 and are counted in `nonfinite` (no warning
     can be raised under a trace).
     """
