@@ -6,8 +6,9 @@ transpose or a per-coordinate slice is re-read with a stride by each. In the BVH
 traversal the slab test ran six times per step, and in the path tracer a spawned
 ray's origin offset (`nextafter` and all) three times, once per coordinate.
 `materialize` is the identity, computed once into buffers that later fusions read.
-(`jax.lax.optimization_barrier` is dropped by XLA CPU, and a conditional whose
-branches are identical is folded, hence the zeros in the branch never taken.)
+(`jax.lax.optimization_barrier` does not do this: XLA CPU drops it before fusion. A
+conditional whose branches are identical is folded, hence the zeros in the branch
+never taken.)
 
 A reduction (`jnp.sum`) is vectorized differently for different batch shapes, which
 changes its last bit: a per-sample sum inside a batched kernel then depends on the
@@ -19,8 +20,10 @@ mesh) compiles them as constants, and XLA's CPU passes then fuse and duplicate t
 work around them differently: a differentiated render of a 36-triangle Cornell box
 ran 1.4-1.9x slower and compiled 2-4 s longer than with the same arrays as run-time
 values (`benchmarks/RESULTS.md`, round 8).
-`opaque_constants` hides them behind an optimization barrier, which XLA keeps long
-enough to treat them as run-time values.
+`opaque_constants` hides them behind an optimization barrier: with it the optimized
+program is the size of the arrays-as-arguments one (16,822 against 16,939 and, as
+constants, 20,585 HLO lines), and as fast. (`materialize` does not do it: XLA removed
+its conditional, the program was the constants' one.)
 
 Not XLA's but JAX's: under `vmap`, a loop whose carry starts the same for every sample
 and is made per-sample by its body is batched twice (the loop's batching rule iterates
@@ -57,7 +60,10 @@ def opaque_constants(tree):
     compile-time constants (the module docstring says why that matters). Tracers are
     left alone, so differentiation does not see the barrier.
     """
-    constant = lambda x: eqx.is_array(x) and not isinstance(x, jax.core.Tracer)  # noqa: E731
+
+    def constant(x) -> bool:
+        return eqx.is_array(x) and not isinstance(x, jax.core.Tracer)
+
     constants, rest = eqx.partition(tree, constant)
     if not jax.tree.leaves(constants):
         return tree
