@@ -35,7 +35,9 @@ channel (Mitsuba: the red wall's three; mcrender: all nine), the first iterate w
 mcrender's tracing and XLA compile, Mitsuba's first-step kernel compilation; both
 counted from the start of the fit), the fit's total time, steps, and compile seconds.
 `--cache DIR` turns on JAX's persistent compilation cache
-(`mcrender.use_compilation_cache`): run twice for the cold and the warm numbers.
+(`mcrender.use_compilation_cache`): run twice for the cold and the warm numbers. Dr.Jit
+keeps its compiled kernels in `$HOME/.drjit` across runs, so Mitsuba is warm unless it
+too starts empty: for both cold, `HOME=$(mktemp -d)` and a new `--cache` directory.
 
 Writes `fit_mitsuba_box.csv` (every iterate of every fit) and `fit_mitsuba_box.png`
 (error vs step and vs seconds) under `--out`.
@@ -262,6 +264,13 @@ def parse_args(argv):
     parser.add_argument("--decay", type=float, default=0.98, help="lr(t) = lr decay^t")
     parser.add_argument("--cache", default=None, help="JAX's persistent compilation cache")
     parser.add_argument("--no-mitsuba-fit", action="store_true", help="mcrender's fit only")
+    parser.add_argument(
+        "--cpu-devices",
+        type=int,
+        default=1,
+        help="JAX CPU devices for mcrender (default 1: its forward-mode program already keeps "
+        "both cores busy, and 2 devices fitted no faster; `benchmarks/RESULTS.md`)",
+    )
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     return args
@@ -269,6 +278,7 @@ def parse_args(argv):
 
 def main(argv=None) -> list[dict]:
     args = parse_args(argv)
+    devices = mcrender.use_cpu_cores(args.cpu_devices)  # before JAX's first operation
     if args.cache:
         mcrender.use_compilation_cache(args.cache)
     mi = _mitsuba.setup()
@@ -278,7 +288,8 @@ def main(argv=None) -> list[dict]:
     print(
         f"{datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC; Mitsuba {mi.__version__} "
         f"{_mitsuba.VARIANT}; {args.size}x{args.size}, {args.spp} spp per render, depth "
-        f"{args.max_depth}; parameters {parameters.names(scene)}; load {os.getloadavg()}",
+        f"{args.max_depth}; mcrender on {devices} CPU device(s); parameters "
+        f"{parameters.names(scene)}; load {os.getloadavg()}",
         flush=True,
     )
     start = time.perf_counter()

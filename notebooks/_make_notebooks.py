@@ -116,9 +116,12 @@ w_o = jnp.array([0.0, 0.6, -0.8])
 materials = {"diffuse": Lambert(0.7), "glossy": ModifiedPhong(kd=0.05, ks=0.9, exponent=200.0)}
 N = MAX_SAMPLES
 for name, material in materials.items():
-    for strategy in ("light", "bsdf", "mis"):
-        y = np.asarray(direct.estimate_point(box, x, n, w_o, material, key=key, num_samples=N,
-                                             strategy=strategy))[:, 1]
+    # All three strategies from the same light and BSDF samples (one compiled program).
+    strategies = ("light", "bsdf", "mis")
+    rows = direct.estimate_point_strategies(box, x, n, w_o, material, key=key, num_samples=N,
+                                            strategies=strategies)
+    for strategy in strategies:
+        y = np.asarray(rows[strategy])[:, 1]
         print(f"{name:8s} {strategy:6s} mean {y.mean():.4f} ± {y.std(ddof=1) / np.sqrt(N):.4f}"
               f"  per-sample variance {y.var(ddof=1):.4g}")
 """,
