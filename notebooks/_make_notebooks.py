@@ -104,16 +104,19 @@ for ax, est in zip(axes, ("sphere", "hemisphere", "cosine")):
 ## Direct light: light sampling, BSDF sampling and MIS
 
 At a point on the floor of the Cornell box, the reflected direct light for a
-diffuse and a glossy (modified Phong) surface. Light sampling wins on the
-diffuse surface, BSDF sampling on the sharp lobe, and MIS is never far from the
-better of the two.
+diffuse and a glossy (modified Phong, exponent 2000) surface, seen from the direction
+whose mirror image points at the light. Light sampling wins on the diffuse surface,
+BSDF sampling on the sharp lobe (most light samples fall outside it), and MIS is never
+far from the better of the two. (With the viewer elsewhere the lobe misses the light,
+and only light sampling finds the little the diffuse part reflects.)
 """,
     """
 box = scenes.cornell_box()
 x = jnp.array([0.28, 0.0, 0.2])
 n = jnp.array([0.0, 1.0, 0.0])
-w_o = jnp.array([0.0, 0.6, -0.8])
-materials = {"diffuse": Lambert(0.7), "glossy": ModifiedPhong(kd=0.05, ks=0.9, exponent=200.0)}
+w_o = jnp.array([0.0, 0.99, -0.14])
+w_o = w_o / jnp.linalg.norm(w_o)   # its mirror direction points at the light's center
+materials = {"diffuse": Lambert(0.7), "glossy": ModifiedPhong(kd=0.05, ks=0.9, exponent=2000.0)}
 N = MAX_SAMPLES
 for name, material in materials.items():
     # All three strategies from the same light and BSDF samples (one compiled program).
