@@ -176,14 +176,16 @@ plt.imshow(mcrender.image.tonemap(result.image)); plt.axis("off");
 ## Change a material
 
 Materials are differentiable arrays in the scene's material table; swap one
-with `eqx.tree_at`. Here the back wall becomes blue. The scene shape is the
-same, so the compiled renderer is reused (no new compile).
+with `eqx.tree_at`. Here the white material, which the floor, ceiling, back wall and
+both blocks share (the material `"floor"`, named after the first surface using it),
+becomes blue. The scene shape is the same, so the compiled renderer is reused (no new
+compile).
 """,
     """
 names = box.materials.names
 print(names)
-wall = names.index("white") if "white" in names else 0
-blue = eqx.tree_at(lambda s: s.materials.bsdfs[wall], box, Lambert(np.array([0.2, 0.3, 0.8])))
+white = names.index("floor")   # floor, ceiling, back wall, blocks
+blue = eqx.tree_at(lambda s: s.materials.bsdfs[white], box, Lambert(np.array([0.2, 0.3, 0.8])))
 again = mcrender.render(blue, integrator, spp=SPP, key=key)
 print(f"compile time this time: {again.compile_seconds:.2f} s")
 fig, axes = plt.subplots(1, 2, figsize=(8, 4))
