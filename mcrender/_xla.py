@@ -1,4 +1,4 @@
-"""Working with XLA's CPU code generator: forcing a value to be computed once.
+"""Working with XLA's CPU code generator: values computed once, constants, vector width.
 
 XLA's CPU backend fuses cheap elementwise producers into *every* consumer: a value
 used by several fusions is recomputed by each of them, and a value read through a
@@ -25,17 +25,78 @@ program is the size of the arrays-as-arguments one (16,822 against 16,939 and, a
 constants, 20,585 HLO lines), and as fast. (`materialize` does not do it: XLA removed
 its conditional, the program was the constants' one.)
 
+XLA's CPU code generator prefers SIMD vectors of 256 bits, half of what an AVX-512 core
+holds. With the environment variable `MCRENDER_CPU_VECTOR_WIDTH=512` (or 128, 256; read
+at import) mcrender's top-level programs (a render's chunk, a fit's linearization, the
+photon and SPPM passes: `filter_jit`, `jit`, through `jax.jit`'s `compiler_options`)
+ask for that width instead. On an AMD EPYC with AVX-512, 512 ran the path tracer, the
+light tracer, BDPT and the fit's Jacobian program 1.04-1.13x as fast and compiled them
+0.93-1.12x as long, 1.04x at the median (`benchmarks/vector_width.py`;
+`benchmarks/RESULTS.md`, round 10): worth it for long renders and fits, and with a warm
+compilation cache, but not for the short programs of tests and notebooks, whose time
+is mostly compiling, so it is not the default. On a CPU without AVX-512 the
+code is the same either way (checked with `--xla_cpu_max_isa=AVX2`). A render's last
+bits depend on the width (reductions vectorize differently); chunk and device
+invariance hold at any one width. JAX accepts `compiler_options` only on a jit that is
+not traced inside another, so functions a user may call under a trace
+(`geometry.intersect`, the kd-tree queries) keep plain jits and take the options of
+the program they are traced into.
+
 Not XLA's but JAX's: under `vmap`, a loop whose carry starts the same for every sample
 and is made per-sample by its body is batched twice (the loop's batching rule iterates
 to a fixed point), a second trace of the whole body. `varying` makes such a carry
 per-sample from the start.
 """
 
+import functools
+import os
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-__all__ = ["materialize", "opaque_constants", "ordered_sum", "varying"]
+__all__ = [
+    "COMPILER_OPTIONS",
+    "CPU_VECTOR_WIDTH",
+    "filter_jit",
+    "jit",
+    "materialize",
+    "opaque_constants",
+    "ordered_sum",
+    "varying",
+]
+
+
+def _vector_width(value: str | None) -> int | None:
+    """`MCRENDER_CPU_VECTOR_WIDTH` in bits (`None`: unset or empty, XLA's default), checked."""
+    if not value:
+        return None
+    if value not in ("128", "256", "512"):
+        raise ValueError(f"MCRENDER_CPU_VECTOR_WIDTH must be 128, 256 or 512, got {value!r}.")
+    return int(value)
+
+
+CPU_VECTOR_WIDTH = _vector_width(os.environ.get("MCRENDER_CPU_VECTOR_WIDTH"))
+"""SIMD width in bits that XLA's CPU code generator is asked to prefer (`None`: XLA's)."""
+
+COMPILER_OPTIONS = (
+    None if CPU_VECTOR_WIDTH is None else {"xla_cpu_prefer_vector_width": CPU_VECTOR_WIDTH}
+)
+"""XLA options of mcrender's top-level programs (the module docstring says why)."""
+
+
+def filter_jit(fun=None, **kwargs):
+    """`equinox.filter_jit(fun, **kwargs)` compiled with `COMPILER_OPTIONS`."""
+    if fun is None:
+        return functools.partial(filter_jit, **kwargs)
+    return eqx.filter_jit(fun, compiler_options=COMPILER_OPTIONS, **kwargs)
+
+
+def jit(fun=None, **kwargs):
+    """`jax.jit(fun, **kwargs)` compiled with `COMPILER_OPTIONS`."""
+    if fun is None:
+        return functools.partial(jit, **kwargs)
+    return jax.jit(fun, compiler_options=COMPILER_OPTIONS, **kwargs)
 
 
 def materialize(tree, anchor):

@@ -61,6 +61,7 @@ import numpy as np
 import optimistix as optx
 
 from mcrender._typing import Array, Float, PRNGKey, Scalar
+from mcrender._xla import filter_jit, jit
 from mcrender.bsdf.base import AbstractBSDF
 from mcrender.render import RenderResult, compile_seconds
 
@@ -896,7 +897,7 @@ def _linearization(image_fn, treedef, static, leaves, key, step, target, weight,
     )
 
 
-_linearize = eqx.filter_jit(_linearization)
+_linearize = filter_jit(_linearization)
 """One compiled program per `image_fn` and parameter structure, shared by every fit."""
 
 
@@ -1088,8 +1089,8 @@ def _run_optimistix(image_fn, parametrization, u0, target, weight, key, method, 
 
     options = {"jac": opts["jac"]} if least_squares else {}
     tags = frozenset()
-    step = eqx.filter_jit(lambda u, s, a: solver.step(fn, u, a, options, s, tags))
-    terminate = eqx.filter_jit(lambda u, s, a: solver.terminate(fn, u, a, options, s, tags))
+    step = filter_jit(lambda u, s, a: solver.step(fn, u, a, options, s, tags))
+    terminate = filter_jit(lambda u, s, a: solver.terminate(fn, u, a, options, s, tags))
 
     args = (target, key, jnp.float32(1.0))
     f_struct, aux_struct = jax.eval_shape(fn, u0, args)
@@ -1145,7 +1146,7 @@ def _run_adam(image_fn, parametrization, u0, target, weight, key, method, opts, 
         render = lambda v, k: _checked_image(image_fn(parametrization.to_params(v), k), target)  # noqa: E731
         return decorrelated_l2(render, u, target, step_key, weight=weight)
 
-    @eqx.filter_jit
+    @filter_jit
     def adam_step(u, m, v, t, step_key, rate):
         value, g = jax.value_and_grad(surrogate)(u, step_key)
         m = jtu.tree_map(lambda m, g: b1 * m + (1 - b1) * g, m, g)
@@ -1310,7 +1311,7 @@ def fit_brdf(
     def values(bsdf, _key=None):
         return sqrt_q * _compress(_reflected(bsdf, wi, wo), compression)
 
-    target = jax.jit(values)(measured)
+    target = jit(values)(measured)
     return fit(
         values,
         model,

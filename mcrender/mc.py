@@ -16,6 +16,7 @@ import numpy as np
 
 from mcrender import rng
 from mcrender._typing import Array, Float, PRNGKey
+from mcrender._xla import jit
 
 Estimator = Callable[[PRNGKey, int], Float[Array, "n ..."]]
 
@@ -247,7 +248,7 @@ def convergence(
     out = {"N": [], "mean": [], "variance": [], "stderr": []}
     for n in sample_counts:
         n = int(n)
-        trial = jax.jit(jax.vmap(lambda k, n=n: jnp.mean(estimator(k, n), axis=0)))
+        trial = jit(jax.vmap(lambda k, n=n: jnp.mean(estimator(k, n), axis=0)))
         values = np.asarray(trial(keys), dtype=np.float64)
         out["N"].append(n)
         out["mean"].append(values.mean(axis=0))

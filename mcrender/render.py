@@ -43,7 +43,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from mcrender import rng
 from mcrender._typing import Array
-from mcrender._xla import opaque_constants
+from mcrender._xla import filter_jit, opaque_constants
 from mcrender.film import (
     AOVS,
     FILTERS,
@@ -187,7 +187,7 @@ def _sharded_chunk_values(
     return jax.shard_map(local, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)(pixels)
 
 
-_render_chunk = eqx.filter_jit(_sharded_chunk_values)
+_render_chunk = filter_jit(_sharded_chunk_values)
 
 
 class _Accumulator:

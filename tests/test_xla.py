@@ -1,12 +1,21 @@
 """`mcrender._xla`: `materialize` is the identity (traced or not, batched or not,
 differentiable); `ordered_sum` is the sum, bitwise the same for any batch shape;
-`opaque_constants` hides a traced function's constants and leaves its tracers alone."""
+`opaque_constants` hides a traced function's constants and leaves its tracers alone;
+`filter_jit` and `jit` compile with `COMPILER_OPTIONS`, whose option XLA knows."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
-from mcrender._xla import materialize, opaque_constants, ordered_sum
+from mcrender._xla import (
+    _vector_width,
+    filter_jit,
+    jit,
+    materialize,
+    opaque_constants,
+    ordered_sum,
+)
 
 
 def test_materialize_is_the_identity_under_jit_vmap_and_grad():
@@ -49,3 +58,18 @@ def test_opaque_constants_hides_constants_not_tracers():
     np.testing.assert_allclose(jax.grad(f)(x), table)
     # Nothing to hide: no barrier in the program.
     assert "optimization_barrier" not in str(jax.make_jaxpr(lambda y: opaque_constants(y))(x))
+
+
+def test_the_vector_width_option_is_one_xla_knows_and_bad_widths_are_refused():
+    # XLA refuses an option it does not know ("No such compile option"), so these calls
+    # compiling at all checks the option's name against this jaxlib.
+    x = jnp.arange(5.0)
+    wide = {"xla_cpu_prefer_vector_width": 512}
+    np.testing.assert_array_equal(jax.jit(lambda v: v * v, compiler_options=wide)(x), x * x)
+    np.testing.assert_array_equal(filter_jit(lambda v, n: v * n)(x, 2), x * 2)  # n static
+    np.testing.assert_array_equal(jit(lambda v: v + 1.0)(x), x + 1.0)
+    np.testing.assert_array_equal(jit(static_argnums=1)(lambda v, n: v * n)(x, 3), x * 3)
+    assert _vector_width(None) is None and _vector_width("") is None  # XLA's own default
+    assert _vector_width("512") == 512
+    with pytest.raises(ValueError, match="MCRENDER_CPU_VECTOR_WIDTH must be 128, 256 or 512"):
+        _vector_width("300")

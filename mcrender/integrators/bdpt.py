@@ -70,7 +70,7 @@ import numpy as np
 
 from mcrender import geometry
 from mcrender._typing import RGB, Array, Bool, Float, Int, Scalar, Vec3
-from mcrender._xla import varying
+from mcrender._xla import jit, varying
 from mcrender.bsdf import IMPORTANCE, RADIANCE
 from mcrender.frame import dot, safe_divide
 from mcrender.integrators.base import AbstractIntegrator, Estimate, Splats
@@ -698,7 +698,7 @@ def strategy_images(
     strata = Strata.for_spp(spp)
     pairs = integrator.strategies()
 
-    @jax.jit
+    @jit
     def chunk(scene, first):
         def one(j):
             pixel = (j // chunk_spp).astype(jnp.uint32)

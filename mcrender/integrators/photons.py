@@ -54,6 +54,7 @@ import numpy as np
 from jax.sharding import Mesh, PartitionSpec
 
 from mcrender._typing import RGB, Array, Bool, Float, Int, Vec3
+from mcrender._xla import filter_jit
 from mcrender.frame import dot
 from mcrender.geometry import KDTree, build_kdtree
 from mcrender.integrators.base import Sampler
@@ -227,7 +228,7 @@ def _device_mesh() -> Mesh:
     return Mesh(np.asarray(jax.devices()), ("paths",))
 
 
-@eqx.filter_jit
+@filter_jit
 def _trace_batch(scene, tracer, key, pass_index, first, paths, caustic, min_depth, batch, lanes):
     """The photon slots `(batch, steps, ...)` of paths `first ... first + batch - 1`.
 

@@ -54,6 +54,7 @@ import numpy as np
 
 from mcrender import geometry, rng, warp
 from mcrender._typing import RGB, Array, Bool, Float, Int, PRNGKey, Scalar, Vec3
+from mcrender._xla import filter_jit
 from mcrender.bsdf import Lambert
 from mcrender.frame import dot, to_world
 from mcrender.integrators.base import AbstractIntegrator, Sampler
@@ -417,7 +418,7 @@ def _point_on(corners: Float[Array, "*b 3 3"], u2: Float[Array, "*b 2"]) -> Floa
     return b0 * corners[..., 0, :] + b1 * corners[..., 1, :] + (1.0 - b0 - b1) * corners[..., 2, :]
 
 
-@eqx.filter_jit
+@filter_jit
 def _pairs_chunk(bvh, key, pair_id, ci, ni, si, cj, nj, sj, num_samples: int):
     """Per pair, the mean and mean square of `g = cos θ_i cos θ_j V / (π r²)` over samples.
 
@@ -444,7 +445,7 @@ def _pairs_chunk(bvh, key, pair_id, ci, ni, si, cj, nj, sj, num_samples: int):
     return jnp.mean(g, axis=1), jnp.mean(g * g, axis=1)
 
 
-@eqx.filter_jit
+@filter_jit
 def _hemisphere_chunk(patches_lookup, key, ray_id, ci, ni, si):
     """The patch whose front a cosine-distributed ray from a uniform point on `ci` hits first.
 

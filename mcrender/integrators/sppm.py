@@ -72,7 +72,7 @@ import numpy as np
 from jax.sharding import PartitionSpec
 
 from mcrender import rng
-from mcrender._xla import ordered_sum
+from mcrender._xla import filter_jit, ordered_sum
 from mcrender.film import Strata, camera_sample, make_filter
 from mcrender.geometry import knn, radius_search
 from mcrender.integrators.path import RR_MODES
@@ -218,7 +218,7 @@ def _padded_pixels(num_pixels: int) -> jax.Array:
     return jnp.minimum(jnp.arange(padded, dtype=jnp.uint32), num_pixels - 1)
 
 
-@eqx.filter_jit
+@filter_jit
 def _visible_points(scene, sppm: StochasticPPM, key, pass_index, strata, pixels):
     """Every pixel's camera sample `pass_index` to its visible point: `(vp, L_d)`."""
     D = sppm.num_segments
@@ -237,7 +237,7 @@ def _visible_points(scene, sppm: StochasticPPM, key, pass_index, strata, pixels)
     return _per_device(jax.vmap(one), pixels)
 
 
-@eqx.filter_jit
+@filter_jit
 def _gathered(scene, sppm: StochasticPPM, pmap, vp, radius):
     """Each pixel's photons within `radius` of its visible point: `(Φ_i, M_i, overflow)`."""
     D = sppm.num_segments
@@ -261,7 +261,7 @@ def _gathered(scene, sppm: StochasticPPM, pmap, vp, radius):
     return _per_device(local, vp, radius)
 
 
-@eqx.filter_jit
+@filter_jit
 def _pilot_radius(pmap, vp, k: int):
     """The distance from each visible point to its `k`-th nearest pilot photon (inf: none)."""
 
