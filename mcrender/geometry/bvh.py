@@ -191,36 +191,48 @@ def _scan(op, values: np.ndarray, reverse: bool = False) -> np.ndarray:
     return values
 
 
-def _bin_costs(seg, bins, lo, hi, num_bins, count, dtype):
-    """SAH costs `A_L N_L + A_R N_R` of the `num_bins - 1` bin boundaries of every node.
-
-    Items (columns of `lo`, `hi`: `(3, n)` boxes) belong to node `seg` and fall in bin
-    `bins`; boundary `j` puts bins `<= j` left. Arrays are laid out bin first,
-    `(num_bins, m)`, so the prefix and suffix boxes are scans along the first axis,
-    vectorized over the nodes. Areas and costs are computed in `dtype`. Returns
-    `(cost, n_left)`, both `(num_bins - 1, m)`; `cost` is `inf` where a side is empty.
-    """
-    m = count.size
-    cell = bins * m + seg
-    cell_lo = np.full((3, num_bins * m), np.inf, np.float32)
-    cell_hi = np.full((3, num_bins * m), -np.inf, np.float32)
+def _cell_boxes(cell, lo, hi, num_cells):
+    """Per cell, the box and the count of the items (columns of `(3, n)` boxes) in it."""
+    cell_lo = np.full((3, num_cells), np.inf, np.float32)
+    cell_hi = np.full((3, num_cells), -np.inf, np.float32)
     for k in range(3):
         np.minimum.at(cell_lo[k], cell, lo[k])
         np.maximum.at(cell_hi[k], cell, hi[k])
-    cell_lo = cell_lo.reshape(3, num_bins, m)
-    cell_hi = cell_hi.reshape(3, num_bins, m)
+    return cell_lo, cell_hi, np.bincount(cell, minlength=num_cells)
+
+
+def _boundary_costs(cell_lo, cell_hi, cell_count, count, dtype):
+    """SAH costs `A_L N_L + A_R N_R` of the bin boundaries of `m` nodes of `B` bins each.
+
+    `cell_lo`, `cell_hi` are `(3, B, m)` bin boxes and `cell_count` `(B, m)` counts, bin
+    first, so the prefix and suffix boxes are scans along the bins, vectorized over the
+    nodes; boundary `j` puts bins `<= j` left. Areas and costs are computed in `dtype`.
+    Returns `(cost, n_left)`, both `(B - 1, m)`; `cost` is `inf` where a side is empty.
+    """
     right = _half_area_soa(
         _scan(np.minimum, cell_lo.copy(), reverse=True),
         _scan(np.maximum, cell_hi.copy(), reverse=True),
         dtype,
     )[1:]
     left = _half_area_soa(_scan(np.minimum, cell_lo), _scan(np.maximum, cell_hi), dtype)[:-1]
-    n_left = np.bincount(cell, minlength=num_bins * m).reshape(1, num_bins, m).astype(dtype)
-    n_left = _scan(np.add, n_left)[0, :-1]
+    n_left = _scan(np.add, cell_count[None].astype(dtype))[0, :-1]
     n_right = count.astype(dtype) - n_left
     cost = left * n_left + right * n_right
     cost[(n_left == 0) | (n_right == 0)] = np.inf
     return cost, n_left
+
+
+def _bin_costs(seg, bins, lo, hi, num_bins, count, dtype):
+    """`_boundary_costs` of items in node `seg` (of `count` items) and bin `bins`."""
+    m = count.size
+    cell_lo, cell_hi, cell_count = _cell_boxes(bins * m + seg, lo, hi, num_bins * m)
+    return _boundary_costs(
+        cell_lo.reshape(3, num_bins, m),
+        cell_hi.reshape(3, num_bins, m),
+        cell_count.reshape(num_bins, m),
+        count,
+        dtype,
+    )
 
 
 def _sampled_splits(nodes, offsets, count, lo, hi, centroid, c_lo, scale, num_bins, dtype):
@@ -257,32 +269,53 @@ def _best_splits(seg, where, lo, hi, num_bins, count, split, dtype, decided):
     `where` places each item's centroid in `[0, 1]` along its node's axis. Nodes of
     `c <= 4` items use `c` bins, of at most 16 items 8 bins, larger ones `num_bins`: a
     small node gains little from more bins than items (the same SAH on the displaced
-    spheres), and the bin-first arrays of `_bin_costs` would be mostly empty (the deep
-    levels hold hundreds of thousands of nodes of 2-4 items).
-    `best_cost` is `inf` where no boundary has items on both sides; with `split =
-    "median"` the boundary is the one nearest the median instead. Nodes marked
-    `decided` get their bins only (`best_bin = 0`, `best_cost = inf`).
+    spheres), and bin-first arrays would be mostly empty (the deep levels hold hundreds
+    of thousands of nodes of 2-4 items). The bins of all nodes are cells of one array,
+    reduced in one pass over the items, in which the `m_B` nodes of `B` bins own a
+    `(B, m_B)` block, bin first. `best_cost` is `inf` where no boundary has items on both
+    sides; with `split = "median"` the boundary is the one nearest the median instead.
+    Nodes marked `decided` get their bins only (`best_bin = 0`, `best_cost = inf`).
     """
     m = count.size
     node_bins = np.minimum(
         num_bins, np.where(count <= 4, np.maximum(count, 2), np.where(count <= 16, 8, num_bins))
     )
-    bins = np.minimum((where * node_bins[seg]).astype(np.int64), node_bins[seg] - 1)
+    item_bins = node_bins[seg]
+    bins = np.minimum((where * item_bins).astype(np.int64), item_bins - 1)
     best_bin = np.zeros(m, np.int64)
     best_cost = np.full(m, np.inf)
     # A single item cannot be split; sampled nodes are decided already.
-    node_bins = np.where((count > 1) & ~decided, node_bins, 0)
-    for b in np.unique(node_bins[node_bins > 0]):
-        nodes = np.nonzero(node_bins == b)[0]
-        if nodes.size == m:
-            items, sub_seg = slice(None), seg
-        else:
-            items = np.nonzero(node_bins[seg] == b)[0]
-            rank = np.zeros(m, np.int64)
-            rank[nodes] = np.arange(nodes.size)
-            sub_seg = rank[seg[items]]
-        cost, n_left = _bin_costs(
-            sub_seg, bins[items], lo[:, items], hi[:, items], int(b), count[nodes], dtype
+    active = (count > 1) & ~decided
+    if not active.any():
+        return bins, best_bin, best_cost
+    # The nodes of `B` bins own one `(B, m_B)` block of cells, bin first.
+    classes = np.unique(node_bins[active])
+    node_base = np.zeros(m, np.int64)
+    node_stride = np.zeros(m, np.int64)
+    blocks, start = [], 0
+    for b in classes:
+        nodes = np.nonzero(active & (node_bins == b))[0]
+        node_base[nodes] = start + np.arange(nodes.size)
+        node_stride[nodes] = nodes.size
+        blocks.append((int(b), nodes, start))
+        start += int(b) * nodes.size
+    item_active = active[seg]
+    spare = start  # one more cell, for the items of the other nodes
+    cell = np.where(item_active, node_base[seg] + bins * node_stride[seg], spare)
+    if 2 * np.count_nonzero(item_active) < seg.size:  # mostly decided: reduce the rest only
+        keep = np.nonzero(item_active)[0]
+        cell_lo, cell_hi, cell_count = _cell_boxes(cell[keep], lo[:, keep], hi[:, keep], spare + 1)
+    else:
+        cell_lo, cell_hi, cell_count = _cell_boxes(cell, lo, hi, spare + 1)
+    for b, nodes, first in blocks:
+        k = nodes.size
+        block = slice(first, first + b * k)
+        cost, n_left = _boundary_costs(
+            cell_lo[:, block].reshape(3, b, k),
+            cell_hi[:, block].reshape(3, b, k),
+            cell_count[block].reshape(b, k),
+            count[nodes],
+            dtype,
         )
         if split == "median":
             score = np.where(np.isfinite(cost), np.abs(n_left - count[nodes] / 2), np.inf)
@@ -290,7 +323,7 @@ def _best_splits(seg, where, lo, hi, num_bins, count, split, dtype, decided):
             score = cost
         pick = np.argmin(score, axis=0)  # the first minimum
         best_bin[nodes] = pick
-        best_cost[nodes] = cost[pick, np.arange(nodes.size)]
+        best_cost[nodes] = cost[pick, np.arange(k)]
     return bins, best_bin, best_cost
 
 
