@@ -48,7 +48,6 @@ to a fixed point), a second trace of the whole body. `varying` makes such a carr
 per-sample from the start.
 """
 
-import functools
 import os
 
 import equinox as eqx
@@ -85,17 +84,13 @@ COMPILER_OPTIONS = (
 """XLA options of mcrender's top-level programs (the module docstring says why)."""
 
 
-def filter_jit(fun=None, **kwargs):
+def filter_jit(fun, **kwargs):
     """`equinox.filter_jit(fun, **kwargs)` compiled with `COMPILER_OPTIONS`."""
-    if fun is None:
-        return functools.partial(filter_jit, **kwargs)
     return eqx.filter_jit(fun, compiler_options=COMPILER_OPTIONS, **kwargs)
 
 
-def jit(fun=None, **kwargs):
+def jit(fun, **kwargs):
     """`jax.jit(fun, **kwargs)` compiled with `COMPILER_OPTIONS`."""
-    if fun is None:
-        return functools.partial(jit, **kwargs)
     return jax.jit(fun, compiler_options=COMPILER_OPTIONS, **kwargs)
 
 

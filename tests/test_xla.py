@@ -68,7 +68,7 @@ def test_the_vector_width_option_is_one_xla_knows_and_bad_widths_are_refused():
     np.testing.assert_array_equal(jax.jit(lambda v: v * v, compiler_options=wide)(x), x * x)
     np.testing.assert_array_equal(filter_jit(lambda v, n: v * n)(x, 2), x * 2)  # n static
     np.testing.assert_array_equal(jit(lambda v: v + 1.0)(x), x + 1.0)
-    np.testing.assert_array_equal(jit(static_argnums=1)(lambda v, n: v * n)(x, 3), x * 3)
+    np.testing.assert_array_equal(jit(lambda v, n: v * n, static_argnums=1)(x, 3), x * 3)
     assert _vector_width(None) is None and _vector_width("") is None  # XLA's own default
     assert _vector_width("512") == 512
     with pytest.raises(ValueError, match="MCRENDER_CPU_VECTOR_WIDTH must be 128, 256 or 512"):
